@@ -1,0 +1,31 @@
+# sos-nav: `make demo` runs the main job, `make test` runs the test suite. Both create .venv.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-slow bench lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(PY) scripts/bench_solver.py --scenarios 200
+
+test: $(STAMP)
+	$(PY) -m ruff check sos_safety scripts tests
+	$(PY) -m pytest
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow
+
+bench: demo
+
+lint: $(STAMP)
+	$(PY) -m ruff check sos_safety scripts tests
+
+clean:
+	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -1,0 +1,169 @@
+"""Solver benchmark: the paper's Table I (min / max / avg ms) per robot shape, ours beside the
+naive baseline, measured side by side in one run.
+
+* ``default``: ``SafeTwistController`` with ``method="auto"`` (the exact screw-branch path);
+* ``moment``: the moment relaxation, compiled once per face count (``method="moment"``);
+* ``naive``: the paper's formulation as written, a full-degree order-3 moment relaxation in
+  ``(w, v_x, v_y)`` (20x20 moment matrix, screw equality as localizing equalities, certificates
+  on the average measure), rebuilt from scratch and handed to Clarabel at every call.
+
+Each scenario is solved by the three in turn, so that machine noise hits them alike.
+
+Usage: python scripts/bench_solver.py [--scenarios 200] [--seed 0] [--output results/bench_solver.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import clarabel
+import numpy as np
+from tqdm import tqdm
+
+from sos_safety import ControllerConfig, SafeTwistController
+from sos_safety.moment_relaxation import MomentProgram
+from sos_safety.scenarios import named_shapes, scenarios
+
+PAPER_TABLE_I = {  # ms: min, max, avg (L-turn, the paper's laptop)
+    "triangle": (8.71, 42.66, 15.36),
+    "diamond": (10.35, 32.08, 16.14),
+    "hexagon": (10.29, 63.27, 16.51),
+    "ellipse": (10.93, 73.13, 22.53),
+}
+
+
+def naive_solve(robot, config, scenario) -> float:
+    """Build and solve the paper's relaxation from nothing; returns its optimal value."""
+    program = MomentProgram(robot, config, scenario.region.n_faces, order=3,
+                            reduce_radical=False, localize=False)
+    return program.solve(scenario.reference, scenario.region).bound
+
+
+def machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"numpy {np.__version__}, clarabel {clarabel.__version__}")
+
+
+def stats(ms: np.ndarray) -> dict[str, float]:
+    return {"min": ms.min(), "max": ms.max(), "avg": ms.mean(), "median": float(np.median(ms)),
+            "p99": float(np.percentile(ms, 99))}
+
+
+def run(n: int, seed: int) -> tuple[list[dict], str]:
+    rows = []
+    config = ControllerConfig()
+    for name, robot in named_shapes().items():
+        cases = scenarios(robot, n, seed)
+        default = SafeTwistController(robot, config)
+        moment = SafeTwistController(robot, ControllerConfig(method="moment"))
+        for case in cases[:5]:  # warm caches (compiled programs), not timed
+            default.solve(case.reference, case.region)
+            moment.solve(case.reference, case.region)
+        t_def, t_mom, t_naive, gap_naive, agree_mom, tight = [], [], [], [], [], []
+        for case in tqdm(cases, desc=f"{name:9s}", file=sys.stderr, leave=False):
+            a = default.solve(case.reference, case.region)
+            t_def.append(a.solve_time)
+            b = moment.solve(case.reference, case.region)
+            t_mom.append(b.solve_time)
+            t0 = time.perf_counter()
+            bound = naive_solve(robot, config, case)
+            t_naive.append(time.perf_counter() - t0)
+            tol = 1e-6 + 1e-4 * abs(a.cost)
+            agree_mom.append(abs(b.cost - a.cost) <= tol)
+            gap_naive.append(a.cost - bound)
+            tight.append(abs(a.cost - bound) <= tol)
+        d, m, nv = (stats(1e3 * np.array(t)) for t in (t_def, t_mom, t_naive))
+        gap = np.array(gap_naive)
+        rows.append({
+            "shape": name, "default": d, "moment": m, "naive": nv,
+            "speedup": nv["median"] / d["median"],
+            "moment_agree": float(np.mean(agree_mom)),
+            "naive_tight": float(np.mean(tight)),
+            "naive_gap_max": float(gap.max()),
+        })
+    return rows, machine()
+
+
+def markdown(rows: list[dict], machine_line: str, n: int) -> str:
+    out = [
+        "# Solver benchmark",
+        "",
+        f"`python scripts/bench_solver.py --scenarios {n}`: {n} random scenarios per shape "
+        "(convex free polygons of 3-16 faces containing the robot, 30 % of them with a few "
+        "millimetres of clearance on some faces; references within 1.5 m and +-1 rad), "
+        "dt = 0.1 s, omega_max = 1 rad/s, v_max = 0.5 m/s, Q_p = diag(5, 2), Q_R = 0.1 I.",
+        "",
+        f"Machine: {machine_line}.",
+        "",
+        "## Table I (solve time, ms): ours beside the naive baseline, one run",
+        "",
+        "| robot | default min | max | avg | median | p99 | naive min | max | avg | median "
+        "| speed-up (median) | paper min / max / avg |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        d, nv = r["default"], r["naive"]
+        paper = PAPER_TABLE_I.get(r["shape"])
+        paper_s = " / ".join(f"{x:.2f}" for x in paper) if paper else "-"
+        out.append(
+            f"| {r['shape']} | {d['min']:.3f} | {d['max']:.3f} | {d['avg']:.3f} | {d['median']:.3f} "
+            f"| {d['p99']:.3f} | {nv['min']:.2f} | {nv['max']:.2f} | {nv['avg']:.2f} | "
+            f"{nv['median']:.2f} | {r['speedup']:.1f}x | {paper_s} |"
+        )
+    out += [
+        "",
+        "## The moment path (compiled once per face count) and exactness",
+        "",
+        "| robot | moment median ms | moment p99 ms | moment = default (1e-6 abs + 1e-4 rel) "
+        "| naive relaxation tight | naive bound below optimum by up to |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        m = r["moment"]
+        out.append(
+            f"| {r['shape']} | {m['median']:.2f} | {m['p99']:.2f} | {100 * r['moment_agree']:.1f} % "
+            f"| {100 * r['naive_tight']:.1f} % | {r['naive_gap_max']:.3g} |"
+        )
+    out += [
+        "",
+        "The naive relaxation certifies containment only for the average over the screw "
+        "branches, so where the optimum would mix branches its bound drops below the true "
+        "optimum and the paper's fallback takes over; the default and moment paths solve the "
+        "certified problem exactly.",
+        "",
+    ]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenarios", type=int, default=200, help="scenarios per shape (>= 1)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--output", type=Path, default=Path("results/bench_solver.md"))
+    args = parser.parse_args(argv)
+    if args.scenarios < 1:
+        parser.error("--scenarios must be at least 1")
+    rows, machine_line = run(args.scenarios, args.seed)
+    text = markdown(rows, machine_line, args.scenarios)
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(text)
+    print(text)
+    print(f"report written to {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,341 @@
+"""The geometry-aware safe-twist controller (paper Sec. III) for planar robots.
+
+Problem (paper eq. add_safety_condition_qm), in the body frame at time t:
+
+    min_{u = (w, v_hat)}  J(u) = e_p^T Q_p e_p + e_R^T Q_R e_R
+    s.t.  c_{B_i}(u)^T [x]_1 in QM_2k[f_A]   for every face i of the free region
+          w^2 (w^2 - 1) = 0,  |v_hat|^2 <= v_limit^2
+
+with ``e_p = p(u) - p_r`` and ``e_R = vec R(u) - vec R_r``. Methods (``ControllerConfig.method``):
+
+* ``"branch"``: the exact decomposition over ``w in {-1, 0, 1}`` (:mod:`sos_safety.branches`);
+* ``"moment"``: the paper's moment relaxation (eq. mom_relx) with flat-truncation extraction and
+  the paper's fallback (:mod:`sos_safety.moment_relaxation`);
+* ``"auto"`` (default): the fastest exact one, ``"branch"``.
+
+Every command is re-checked by :func:`sos_safety.certify` before it is returned; a command that
+fails the check is never returned as safe: the controller stops (zero twist) instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .branches import FEASIBILITY_SHRINK, ScrewBranches
+from .certificates import SupportEvaluator
+from .certify import Certificate, certify, certify_screw_motion
+from .exceptions import ConfigError, GeometryError, InputError
+from .geometry import Polytope, Pose2D, Shape
+from .kinematics import SCREW_W_VALUES, screw_pose, screw_to_twist
+from .moment_relaxation import MomentProgram, lowest_order
+from .qp2d import solve_qp2
+
+logger = logging.getLogger(__name__)
+
+METHODS = ("auto", "branch", "moment")
+#: Statuses of :class:`Solution`.
+STATUSES = ("optimal", "fallback", "stopped", "unsafe_start")
+
+
+def _psd_matrix(name: str, value: object, n: int) -> np.ndarray:
+    try:
+        M = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{name} must be a numeric {n}x{n} matrix") from exc
+    if M.shape != (n, n):
+        raise ConfigError(f"{name} must have shape ({n}, {n}), got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ConfigError(f"{name} contains NaN or inf")
+    if not np.allclose(M, M.T, atol=1e-12 * max(1.0, np.abs(M).max())):
+        raise ConfigError(f"{name} must be symmetric")
+    M = 0.5 * (M + M.T)
+    if np.linalg.eigvalsh(M).min() < -1e-12 * max(1.0, np.abs(M).max()):
+        raise ConfigError(f"{name} must be positive semidefinite")
+    M.setflags(write=False)
+    return M
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerConfig:
+    """Settings of :class:`SafeTwistController`.
+
+    Attributes:
+        dt: control period ``Delta t`` in seconds.
+        omega_max: yaw rate of rotating commands, rad/s; ``theta = omega_max * dt``.
+        v_max: largest linear speed, m/s; ``v_limit = v_max / omega_max``.
+        Q_p: 2x2 PSD weight of the position error (paper: diag(5, 2)).
+        Q_R: 4x4 PSD weight of the error of column-major ``vec R`` (paper: 0.1 I).
+        method: ``"auto"``, ``"branch"`` or ``"moment"`` (see the module docstring).
+        moment_order: relaxation order ``l`` of the moment method (default ``l_0``).
+        reduce_radical: moment method works modulo ``w^3 = w`` (smaller and equivalent).
+        localize_branches: moment method imposes each face certificate on each screw branch,
+            ``L_y(ell_b(w) c_{B_i}) in QM`` with ``ell_b`` the 0/1 indicator polynomials of
+            ``w in {-1, 0, 1}``, plus ``ell_b``-localizing matrices. These constraints are valid
+            on ``G``, so the relaxation stays a relaxation, and they make it exact: the
+            per-branch conditional means are feasible and, ``J`` being convex in ``v_hat`` on each
+            branch, no mixture beats the best of them. With ``False`` only the average over
+            branches is certified (the paper's eq. mom_relx as written), which is loose when the
+            optimum mixes branches; those solves end in the paper's fallback.
+        margin: clearance in metres demanded from every face, on top of containment.
+        certify_sweep: certify the whole motion from t to t + dt, not only the pose at t + dt
+            (the paper's check). Each robot point moves on a circular arc; the certificate adds
+            the arc bound of :func:`sos_safety.certify.sweep_margin` at ``sweep_substeps`` poses.
+            Off by default so that the default solves the paper's problem exactly.
+        sweep_substeps: number of poses along the step at which containment is imposed.
+        rank_tol: relative eigenvalue threshold of the numerical rank (flat truncation).
+    """
+
+    dt: float = 0.1
+    omega_max: float = 1.0
+    v_max: float = 0.5
+    Q_p: np.ndarray = field(default_factory=lambda: np.diag([5.0, 2.0]))
+    Q_R: np.ndarray = field(default_factory=lambda: 0.1 * np.eye(4))
+    method: str = "auto"
+    moment_order: int | None = None
+    reduce_radical: bool = True
+    localize_branches: bool = True
+    margin: float = 0.0
+    certify_sweep: bool = False
+    sweep_substeps: int = 1
+    rank_tol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "omega_max", "v_max"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"ControllerConfig.{name} must be a positive finite number, got {value!r}")
+        if self.omega_max * self.dt >= math.pi:
+            raise ConfigError("ControllerConfig: omega_max * dt must be below pi (one step turns less than half a turn)")
+        object.__setattr__(self, "Q_p", _psd_matrix("ControllerConfig.Q_p", self.Q_p, 2))
+        object.__setattr__(self, "Q_R", _psd_matrix("ControllerConfig.Q_R", self.Q_R, 4))
+        if self.method not in METHODS:
+            raise ConfigError(f"ControllerConfig.method must be one of {METHODS}, got {self.method!r}")
+        l0 = lowest_order(self.reduce_radical)
+        if self.moment_order is not None and (not isinstance(self.moment_order, int) or self.moment_order < l0):
+            raise ConfigError(f"ControllerConfig.moment_order must be an integer >= l_0 = {l0}")
+        if not isinstance(self.margin, int | float) or not math.isfinite(self.margin) or self.margin < 0:
+            raise ConfigError(f"ControllerConfig.margin must be a finite number >= 0, got {self.margin!r}")
+        if not isinstance(self.sweep_substeps, int) or self.sweep_substeps < 1:
+            raise ConfigError("ControllerConfig.sweep_substeps must be a positive integer")
+        if not (0 < self.rank_tol < 1):
+            raise ConfigError("ControllerConfig.rank_tol must be in (0, 1)")
+
+    @property
+    def theta(self) -> float:
+        """Screw displacement ``theta = omega_max * dt``."""
+        return self.omega_max * self.dt
+
+    @property
+    def v_limit(self) -> float:
+        """``v_limit = v_max / omega_max``, the bound on ``|v_hat|``."""
+        return self.v_max / self.omega_max
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """What :meth:`SafeTwistController.solve` returns.
+
+    Attributes:
+        twist: body twist ``(v_x, v_y, omega_z)``, m/s and rad/s.
+        pose: pose reached after ``dt``, in the body frame at time t.
+        cost: ``J`` at the returned command.
+        certified: the independent geometric check passed (:func:`sos_safety.certify`).
+        status: ``"optimal"`` (global optimum of the certified problem), ``"fallback"`` (the
+            paper's normalize-and-scale recovery), ``"stopped"`` (zero twist, the robot is in
+            the region now) or ``"unsafe_start"`` (the robot is not in the region now: zero
+            twist, ``certified`` False).
+        solve_time: wall time of :meth:`~SafeTwistController.solve`, seconds.
+        w, v_hat: the screw axis ``u = (w, v_hat)``.
+        margin: certification margin in metres (distance to the nearest face).
+        method: the method that produced the command.
+        extras: method-specific diagnostics (branch costs, relaxation bound, ranks...).
+    """
+
+    twist: np.ndarray
+    pose: Pose2D
+    cost: float
+    certified: bool
+    status: str
+    solve_time: float
+    w: int
+    v_hat: np.ndarray
+    margin: float
+    method: str
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def found(self) -> bool:
+        """A moving command was found (``"optimal"`` or ``"fallback"``)."""
+        return self.status in ("optimal", "fallback")
+
+
+class SafeTwistController:
+    """Certified safe twist for a planar robot shape inside a convex free region.
+
+    Build once per robot and configuration (programs are compiled lazily and cached by number
+    of faces), then call :meth:`solve` every control step.
+    """
+
+    def __init__(self, robot: Shape, config: ControllerConfig | None = None):
+        if not isinstance(robot, Shape):
+            raise GeometryError(f"robot must be a sos_safety shape (Polygon, Ellipse, ...), got {type(robot).__name__}")
+        if config is None:
+            config = ControllerConfig()
+        if not isinstance(config, ControllerConfig):
+            raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
+        self.robot, self.config = robot, config
+        self.support = SupportEvaluator(robot)
+        self.branches = ScrewBranches(robot, config, self.support)
+        self._moment_programs: dict[int, MomentProgram] = {}
+        self._substeps = config.sweep_substeps if config.certify_sweep else None
+
+    @property
+    def method(self) -> str:
+        return "branch" if self.config.method == "auto" else self.config.method
+
+    # ------------------------------------------------------------------------------------------
+    def solve(self, reference: Pose2D, region: Polytope) -> Solution:
+        """Certified twist that tracks ``reference`` (body frame) inside ``region`` (body frame)."""
+        t0 = time.perf_counter()
+        reference = Pose2D.coerce(reference, "reference")
+        if not isinstance(region, Polytope):
+            raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
+        start = certify(self.robot, region)
+        if not start.contained:
+            return self._zero(reference, start, "unsafe_start", t0, {"start_margin": start.margin})
+        try:
+            if self.method == "branch":
+                w, v, status, extras = self._solve_branch(reference, region)
+            else:
+                w, v, status, extras = self._solve_moment(reference, region)
+        except Exception:  # never let a solver failure escape into the control loop
+            logger.exception("solver raised; stopping")
+            return self._zero(reference, start, "stopped", t0, {"error": "solver raised"})
+        if status == "stopped":
+            return self._zero(reference, start, "stopped", t0, extras)
+        cert = certify_screw_motion(self.robot, region, w, v, self.config.theta, self._substeps)
+        if not cert.contained:
+            logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
+            extras["rejected_margin"] = cert.margin
+            return self._zero(reference, start, "stopped", t0, extras)
+        return self._make(w, v, reference, cert, status, t0, extras)
+
+    def cost(self, w: int, v_hat: np.ndarray, reference: Pose2D) -> float:
+        """``J(u)`` evaluated exactly."""
+        pose = screw_pose(w, v_hat, self.config.theta)
+        e_p = pose.translation - reference.translation
+        e_R = (pose.rotation - reference.rotation).reshape(-1, order="F")
+        return float(e_p @ self.config.Q_p @ e_p + e_R @ self.config.Q_R @ e_R)
+
+    # ------------------------------------------------------------------------------------------
+    def _solve_branch(self, reference, region):
+        results = self.branches.solve(reference, region)
+        best = min(results, key=lambda r: r.cost)
+        extras = {"branch_costs": {r.w: r.cost for r in results}}
+        if best.v_hat is None:
+            return 0, np.zeros(2), "stopped", extras
+        return best.w, best.v_hat, "optimal", extras
+
+    def _solve_moment(self, reference, region):
+        m = region.n_faces
+        prog = self._moment_programs.get(m)
+        if prog is None:
+            prog = self._moment_programs[m] = MomentProgram(
+                self.robot, self.config, m, self.config.moment_order
+            )
+        sol = prog.solve(reference, region)
+        extras = {
+            "relaxation_bound": sol.bound,
+            "rank": sol.rank,
+            "rank_lower": sol.rank_lower,
+            "solver_status": sol.status,
+            "solver_time": sol.solver_time,
+            "iterations": sol.iterations,
+        }
+        if sol.status not in ("Solved", "AlmostSolved"):
+            return self._recover(np.zeros(3), False, region, extras)
+        if sol.atoms:
+            return self._best_atom(sol.atoms, reference, region, extras)
+        return self._recover(sol.u, sol.flat_rank_one, region, extras)
+
+    def _best_atom(self, atoms, reference, region, extras):
+        """Localized relaxation: each branch's conditional mean is a candidate; after polishing
+        into the certificates the best one is the optimum."""
+        cons = self.branches.constraints(region)
+        best = None
+        for w, v, _mass in atoms:
+            v_fixed, moved = self._polish(cons[w], v)
+            if v_fixed is None:
+                continue
+            cost = self.cost(w, v_fixed, reference)
+            if best is None or cost < best[0]:
+                best = (cost, w, v_fixed, moved)
+        if best is None:
+            return 0, np.zeros(2), "stopped", extras
+        extras["polish_distance"] = best[3]
+        return best[1], best[2], "optimal" if best[3] <= 1e-6 else "fallback", extras
+
+    def _polish(self, constraints, v):
+        """Euclidean projection of ``v`` onto the certified set of its branch (a 2-D QP solved
+        exactly); interior-point iterates sit ~1e-8 off their active faces."""
+        G, h = constraints
+        v = np.where(np.isfinite(v), v, 0.0).astype(float)
+        p, _ = solve_qp2(np.eye(2), -v, G, h, self.config.v_limit, 0.4 * FEASIBILITY_SHRINK)
+        if p is None:
+            return None, np.inf
+        return p, float(np.hypot(*(p - v)))
+
+    def _into_disk(self, v: np.ndarray) -> np.ndarray:
+        v = np.where(np.isfinite(v), v, 0.0).astype(float)
+        n = float(np.hypot(*v))
+        return v * (self.config.v_limit / n) if n > self.config.v_limit else v
+
+    def _recover(self, u: np.ndarray, exact: bool, region: Polytope, extras: dict):
+        """Turn the moment solution into a certified command.
+
+        Rank one with flat truncation: ``u*`` is the minimizer; it is rounded onto ``G`` and
+        polished into the certificates (a move of at most 1e-6 keeps it ``"optimal"``).
+        Otherwise the paper's fallback: normalize ``u*`` into ``G`` and scale ``v_hat`` to the
+        largest certified fraction; if even that fails with the rounded ``w``, try ``w = 0``.
+        """
+        u = np.where(np.isfinite(u), u, 0.0)
+        w = int(SCREW_W_VALUES[int(np.argmin([abs(u[0] - c) for c in SCREW_W_VALUES]))])
+        v = self._into_disk(u[1:])
+        cons = self.branches.constraints(region)
+        if exact:
+            v_fixed, moved = self._polish(cons[w], v)
+            if v_fixed is not None and moved <= 1e-6:
+                extras["polish_distance"] = moved
+                return w, v_fixed, "optimal", extras
+        for w_try in (w, 0) if w != 0 else (0,):
+            s = self.branches.max_scale(*cons[w_try], v)
+            if s is None:
+                continue
+            extras["fallback_scale"] = s
+            return w_try, s * v, "fallback", extras
+        return 0, np.zeros(2), "stopped", extras
+
+    def _make(self, w, v, reference, cert: Certificate, status, t0, extras) -> Solution:
+        v = np.asarray(v, dtype=float)
+        return Solution(
+            twist=screw_to_twist(w, v, self.config.omega_max),
+            pose=screw_pose(w, v, self.config.theta),
+            cost=self.cost(w, v, reference),
+            certified=bool(cert.contained),
+            status=status,
+            solve_time=time.perf_counter() - t0,
+            w=int(w),
+            v_hat=v,
+            margin=cert.margin,
+            method=self.method,
+            extras=extras,
+        )
+
+    def _zero(self, reference, start: Certificate, status, t0, extras) -> Solution:
+        sol = self._make(0, np.zeros(2), reference, start, status, t0, extras)
+        return sol
