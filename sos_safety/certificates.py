@@ -188,3 +188,12 @@ class SupportEvaluator:
         alpha = norm * np.sin(self._step - t) / s
         beta = norm * np.sin(t) / s
         return alpha * self._table[k] + beta * self._table[k + 1]
+
+
+def support_evaluator(shape: Shape) -> SupportEvaluator:
+    """The shape's :class:`SupportEvaluator`, built once and kept on the shape (the SOS table of a
+    general set costs about a second)."""
+    cached = shape.__dict__.get("_support_evaluator")
+    if cached is None:
+        cached = shape.__dict__["_support_evaluator"] = SupportEvaluator(shape)
+    return cached

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .branches import FEASIBILITY_SHRINK, ScrewBranches
-from .certificates import SupportEvaluator
+from .certificates import support_evaluator
 from .certify import Certificate, certify, certify_screw_motion
 from .exceptions import ConfigError, GeometryError, InputError
 from .geometry import Polytope, Pose2D, Shape
@@ -110,7 +110,9 @@ class ControllerConfig:
             if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
                 raise ConfigError(f"ControllerConfig.{name} must be a positive finite number, got {value!r}")
         if self.omega_max * self.dt >= math.pi:
-            raise ConfigError("ControllerConfig: omega_max * dt must be below pi (one step turns less than half a turn)")
+            raise ConfigError(
+                "ControllerConfig: omega_max * dt must be below pi (one step turns less than half a turn)"
+            )
         object.__setattr__(self, "Q_p", _psd_matrix("ControllerConfig.Q_p", self.Q_p, 2))
         object.__setattr__(self, "Q_R", _psd_matrix("ControllerConfig.Q_R", self.Q_R, 4))
         if self.method not in METHODS:
@@ -189,7 +191,7 @@ class SafeTwistController:
         if not isinstance(config, ControllerConfig):
             raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
         self.robot, self.config = robot, config
-        self.support = SupportEvaluator(robot)
+        self.support = support_evaluator(robot)
         self.branches = ScrewBranches(robot, config, self.support)
         self._moment_programs: dict[int, MomentProgram] = {}
         self._substeps = config.sweep_substeps if config.certify_sweep else None

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .certificates import SupportEvaluator
+from .certificates import support_evaluator
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, SemialgebraicSet, Shape
 
 
@@ -50,7 +50,7 @@ def random_region(
         if gaps.max() < math.pi - 0.05:
             break
     A = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    support = SupportEvaluator(robot) if robot.support(A[:1]) is None else robot.support
+    support = support_evaluator(robot)
     clearance = rng.exponential(0.4, m) + 0.01
     if tight:
         k = rng.integers(1, m + 1)
