@@ -339,5 +339,4 @@ class SafeTwistController:
         )
 
     def _zero(self, reference, start: Certificate, status, t0, extras) -> Solution:
-        sol = self._make(0, np.zeros(2), reference, start, status, t0, extras)
-        return sol
+        return self._make(0, np.zeros(2), reference, start, status, t0, extras)
