@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(PY) scripts/bench_solver.py --scenarios 200
 
 test: $(STAMP)
-	$(PY) -m ruff check sos_safety scripts tests
+	$(PY) -m ruff check sos_safety envs agents scripts tests
 	$(PY) -m pytest
 
 test-slow: $(STAMP)
@@ -25,7 +25,7 @@ test-slow: $(STAMP)
 bench: demo
 
 lint: $(STAMP)
-	$(PY) -m ruff check sos_safety scripts tests
+	$(PY) -m ruff check sos_safety envs agents scripts tests
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

@@ -1,2 +1,30 @@
-"""Gymnasium environments on PyBullet (L-turn, forest, indoor A1): see the open issues; nothing
-is registered yet."""
+"""Gymnasium environments on PyBullet for geometry-aware local navigation.
+
+Importing this package registers:
+
+* ``SOSNav/LTurn-v0``: the paper's L-turn corridor (:class:`envs.LTurnEnv`);
+* ``SOSNav/Forest-v0``: the 8 m x 36 m forest (:class:`envs.ForestEnv`).
+
+``gym.make(id, robot="ellipse", control_rate=50, lidar_noise=0.01, ...)`` overrides any
+constructor argument. The interface a controller or a safety filter uses: ``env.unwrapped.robot``
+(the sos_safety shape), ``env.unwrapped.control_dt`` (seconds), and per step ``info["pose"]``,
+``info["reference"]`` and ``info["free_region"]`` (body frame), ``info["collision"]``,
+``info["collisions"]``, ``info["clearance"]``, ``info["timings"]``.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from .forest import ForestEnv
+from .lturn import LTurnEnv
+from .metrics import EpisodeRecorder, episode_metrics
+from .world_map import WorldMap
+
+_ENVS = {
+    "SOSNav/LTurn-v0": ("envs.lturn:LTurnEnv", 3000),  # 60 s at 50 Hz
+    "SOSNav/Forest-v0": ("envs.forest:ForestEnv", 15000),  # 300 s at 50 Hz
+}
+for _id, (_entry, _steps) in _ENVS.items():
+    if _id not in registry:
+        register(id=_id, entry_point=_entry, max_episode_steps=_steps)
+
+__all__ = ["EpisodeRecorder", "ForestEnv", "LTurnEnv", "WorldMap", "episode_metrics"]

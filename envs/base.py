@@ -1,0 +1,306 @@
+"""The shared planar navigation environment: PyBullet scene, kinematic robot, lidar, free region,
+local reference, reward, metrics data and rendering.
+
+Subclasses provide the world (:meth:`PlanarNavEnv._make_world`) and whether a local planner
+follows a global path (:attr:`PlanarNavEnv.uses_planner`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sos_safety import ConfigError, InputError, Shape, se2_exp
+from sos_safety.geometry import wrap_angle
+
+from .free_region import FreeRegion, FreeRegionExtractor
+from .lidar import Lidar
+from .local_planner import LocalPlanner, polyline_length
+from .rendering import TopDownRenderer
+from .robots import footprint_polygon, inscribed_radius, make_robot
+from .scene import BulletScene
+from .worlds import World
+
+logger = logging.getLogger(__name__)
+
+
+def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name} must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+class PlanarNavEnv(gym.Env):
+    """Base class of the planar sos-nav worlds (see :class:`envs.ForestEnv` for the full docs)."""
+
+    metadata: ClassVar[dict] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    uses_planner: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        robot: str | Shape = "rectangle",
+        control_rate: float = 50.0,
+        v_max: float = 0.5,
+        omega_max: float = 1.0,
+        lidar_beams: int = 360,
+        lidar_fov: float = 2.0 * math.pi,
+        lidar_range: float = 5.0,
+        lidar_noise: float = 0.0,
+        region_margin: float = 0.03,
+        lookahead: float = 1.0,
+        goal_tolerance: float = 0.2,
+        goal_yaw_tolerance: float = 0.35,
+        terminate_on_collision: bool = False,
+        progress_weight: float = 1.0,
+        collision_penalty: float = 10.0,
+        time_penalty: float = 0.1,
+        goal_bonus: float = 10.0,
+        render_mode: str | None = None,
+    ):
+        super().__init__()
+        self.robot: Shape = make_robot(robot)
+        self.control_rate = _positive("control_rate", control_rate)
+        self.control_dt = 1.0 / self.control_rate
+        self.v_max = _positive("v_max", v_max)
+        self.omega_max = _positive("omega_max", omega_max)
+        self.lidar_range = _positive("lidar_range", lidar_range)
+        self.region_margin = _positive("region_margin", region_margin, allow_zero=True)
+        self.lookahead = _positive("lookahead", lookahead)
+        self.goal_tolerance = _positive("goal_tolerance", goal_tolerance)
+        self.goal_yaw_tolerance = _positive("goal_yaw_tolerance", goal_yaw_tolerance)
+        self.terminate_on_collision = bool(terminate_on_collision)
+        self.reward_weights = {
+            "progress": _positive("progress_weight", progress_weight, allow_zero=True),
+            "collision": _positive("collision_penalty", collision_penalty, allow_zero=True),
+            "time": _positive("time_penalty", time_penalty, allow_zero=True),
+            "goal": _positive("goal_bonus", goal_bonus, allow_zero=True),
+        }
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigError(
+                f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": int(round(self.control_rate))}
+
+        self._scene = BulletScene(gui=render_mode == "human")
+        self._lidar = Lidar(
+            self._scene.client,
+            n_beams=lidar_beams,
+            fov=float(lidar_fov),
+            max_range=self.lidar_range,
+            noise_std=_positive("lidar_noise", lidar_noise, allow_zero=True),
+            ignore_group=4,
+        )
+        box = min(2.0, 0.6 * self.lidar_range)
+        self._extractor = FreeRegionExtractor(
+            self.robot,
+            margin=self.region_margin,
+            beam_spacing=self._lidar.beam_spacing,
+            max_range=self.lidar_range,
+            seed_length=min(1.5, 0.5 * self.lidar_range),
+            box_margin=max(min(box, self.lidar_range - self.robot.radius - 0.2), 0.1),
+        )
+        self._footprint = footprint_polygon(self.robot)
+        self._inscribed = inscribed_radius(self.robot)
+
+        n = lidar_beams
+        big = 1e3
+        low = np.concatenate(
+            [np.zeros(n), [-big, -big, -1, -1, -big, -big, -1, -1], [-self.v_max, -self.v_max, -self.omega_max]]
+        )
+        high = np.concatenate(
+            [np.full(n, self.lidar_range), [big, big, 1, 1, big, big, 1, 1], [self.v_max, self.v_max, self.omega_max]]
+        )
+        self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self.action_space = spaces.Box(
+            np.array([-self.v_max, -self.v_max, -self.omega_max], dtype=np.float32),
+            np.array([self.v_max, self.v_max, self.omega_max], dtype=np.float32),
+            dtype=np.float32,
+        )
+        self.world: World | None = None
+        self._planner: LocalPlanner | None = None
+        self._renderer: TopDownRenderer | None = None
+        self._built_world: World | None = None
+
+    # ------------------------------------------------------------------------------------------
+    # Subclass hooks
+    # ------------------------------------------------------------------------------------------
+    def _make_world(self, rng: np.random.Generator) -> World:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------------------------------
+    # Gymnasium API
+    # ------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        world = self._make_world(self.np_random)
+        if world is not self._built_world:
+            self._scene.build(world.map, self.robot)
+            self._built_world = world
+            self._renderer = None
+        self.world = world
+        self.pose = world.start
+        self.twist = np.zeros(3)
+        self.collisions = 0
+        self._in_contact = False
+        self.steps = 0
+        self.trajectory = [self.pose.translation]
+        self._extractor.reset()
+        self._planner = LocalPlanner(
+            world.path,
+            world.goal,
+            inflation=self._inscribed + self.region_margin,
+            robot_radius=self.robot.radius,
+            sensor_range=self.lidar_range,
+            control_dt=self.control_dt,
+            lookahead=self.lookahead,
+        )
+        self._start_distance = float(np.hypot(*(world.goal.translation - world.start.translation)))
+        self._path_length = polyline_length(world.path)
+        self._progress = self._planner.progress(self.pose.translation)
+        self._scene.set_robot_pose(self.pose)
+        obs, info = self._sense(collision=False, terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0))
+        return obs, info
+
+    def step(self, action):
+        if self.world is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != (3,):
+            raise InputError(f"action must be a body twist (vx, vy, wz) of shape (3,), got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"action contains NaN or inf: {a}")
+        # Documented clipping rule: each component is clipped to the action box independently.
+        a = np.clip(a, self.action_space.low, self.action_space.high)
+        self.twist = a
+        self.pose = self.pose.compose(se2_exp(a, self.control_dt))
+        self._scene.set_robot_pose(self.pose)
+        self.steps += 1
+        self.trajectory.append(self.pose.translation)
+
+        t0 = time.perf_counter()
+        clearance = self._scene.clearance(self.pose, self.robot.radius)
+        t_collision = time.perf_counter() - t0
+        touching = clearance <= 0.0
+        onset = touching and not self._in_contact
+        self._in_contact = touching
+        self.collisions += int(onset)
+
+        progress = self._planner.progress(self.pose.translation)
+        reached = self._goal_reached()
+        w = self.reward_weights
+        terms = {
+            "progress": w["progress"] * (progress - self._progress),
+            "collision": -w["collision"] * float(onset),
+            "time": -w["time"] * self.control_dt,
+            "goal": w["goal"] * float(reached),
+        }
+        self._progress = progress
+        obs, info = self._sense(collision=onset, terms=terms, clearance=clearance, t_collision=t_collision)
+        terminated = reached or (self.terminate_on_collision and onset)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(sum(terms.values())), terminated, False, info
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        if self.render_mode == "human":
+            return None  # the PyBullet GUI window shows the scene; the robot pose is set every step
+        return self._render_rgb()
+
+    def close(self):
+        if getattr(self, "_scene", None) is not None:
+            self._scene.close()
+            self._scene = None
+        super().close()
+
+    # ------------------------------------------------------------------------------------------
+    # Internals
+    # ------------------------------------------------------------------------------------------
+    def _goal_reached(self) -> bool:
+        goal = self.world.goal
+        d = math.hypot(goal.x - self.pose.x, goal.y - self.pose.y)
+        return d <= self.goal_tolerance and abs(wrap_angle(goal.yaw - self.pose.yaw)) <= self.goal_yaw_tolerance
+
+    def _sense(self, *, collision: bool, terms: dict, clearance: float | None = None, t_collision: float = 0.0):
+        t0 = time.perf_counter()
+        scan = self._lidar.scan(self.pose, self.np_random)
+        t1 = time.perf_counter()
+        points_world = self.pose.transform(scan.points)
+        if self.uses_planner:
+            local = self._planner.update(self.pose, points_world)
+            reference_world, local_path = local.reference, local.path
+        else:
+            reference_world, local_path = self.world.goal, self.world.path
+        t2 = time.perf_counter()
+        reference = reference_world.relative_to(self.pose)
+        region: FreeRegion = self._extractor.extract(
+            scan.points, reference.translation, scan.hit_ranges, world_pose=self.pose
+        )
+        t3 = time.perf_counter()
+        if clearance is None:
+            t_c = time.perf_counter()
+            clearance = self._scene.clearance(self.pose, self.robot.radius)
+            t_collision = time.perf_counter() - t_c
+            self._in_contact = clearance <= 0.0
+        goal = self.world.goal.relative_to(self.pose)
+        obs = np.concatenate(
+            [
+                scan.ranges,
+                [reference.x, reference.y, math.cos(reference.yaw), math.sin(reference.yaw)],
+                [goal.x, goal.y, math.cos(goal.yaw), math.sin(goal.yaw)],
+                self.twist,
+            ]
+        ).astype(np.float32)
+        obs = np.clip(obs, self.observation_space.low, self.observation_space.high)
+        self._last = {"region": region, "reference_world": reference_world, "local_path": local_path}
+        info = {
+            "pose": self.pose,
+            "reference": reference,
+            "reference_world": reference_world,
+            "goal": self.world.goal,
+            "free_region": region.region,
+            "free_region_status": region.status,
+            "local_path": np.array(local_path),  # a copy: infos must not share mutable data
+            "collision": bool(collision),
+            "collisions": self.collisions,
+            "clearance": float(clearance),
+            "progress": self._progress,
+            "distance_to_goal": float(np.hypot(*(self.world.goal.translation - self.pose.translation))),
+            "reward_terms": terms,
+            "timings": {"lidar": t1 - t0, "planning": t2 - t1, "free_region": t3 - t2, "collision": t_collision},
+            "is_success": self._goal_reached(),
+        }
+        if self.uses_planner:
+            info["replanned"] = local.replanned
+            info["stalled"] = local.stalled
+        return obs, info
+
+    def _render_rgb(self) -> np.ndarray:
+        if self.world is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        if self._renderer is None:
+            self._renderer = TopDownRenderer(self.world.map, pixels_per_metre=40.0)
+        last = self._last
+        region_world = self.pose.transform(last["region"].region.vertices)
+        ref = last["reference_world"]
+        goal = self.world.goal
+        return self._renderer.render(
+            robot_polygon=self.pose.transform(self._footprint),
+            free_region=region_world,
+            path=last["local_path"],
+            trajectory=np.asarray(self.trajectory),
+            reference=(ref.x, ref.y, ref.yaw),
+            goal=(goal.x, goal.y, goal.yaw),
+        )

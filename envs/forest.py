@@ -1,0 +1,162 @@
+"""``SOSNav/Forest-v0``: the paper's 8 m x 36 m forest, regenerated from the seed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sos_safety import ConfigError, Shape
+
+from .base import PlanarNavEnv
+from .worlds import World, forest_world
+
+
+class ForestEnv(PlanarNavEnv):
+    """A planar robot crosses a forest whose trees grow denser towards the goal.
+
+    ## Description
+    An ``width`` x ``length`` area (8 m x 36 m by default) with walls on its boundary and trees
+    (cylinders of radius ``tree_radius``) whose density rises linearly from ``density[0]`` to
+    ``density[1]`` trees per square metre along the path; no two obstacles are closer than
+    ``min_gap`` (the narrowest passage, 0.4 m). Every forest is checked to have a
+    collision-free route for the configured robot (a configuration-space search, see
+    :func:`envs.route.find_route`) and is redrawn otherwise. A new forest is drawn from the seed
+    at every ``reset`` unless ``world_seed`` fixes one. The robot starts at ``(1, width/2)`` facing
+    +x, the goal is ``(length - 1, width/2)``; the global path is the straight line between them.
+    Each step, a local planner puts a lookahead reference on the global path, or on a Jump Point
+    Search path around what the lidar sees when the global path is blocked (see
+    :mod:`envs.local_planner`), and the free region is extracted from the scan around the robot
+    towards that reference (:mod:`envs.free_region`).
+
+    The robot is a kinematic planar body: the action, a body twist, is held for one control
+    period and integrated exactly on SE(2). Its PyBullet geometry is a prism over its footprint;
+    collisions are PyBullet closest-point distances <= 0, counted once per contact onset.
+
+    ## Action Space
+    ``Box(3)``, the body twist ``(v_x, v_y, omega_z)`` in m/s, m/s, rad/s, bounded by
+    ``[-v_max, v_max]^2 x [-omega_max, omega_max]``. Actions outside the box are clipped
+    component-wise to it; NaN or inf raise :class:`sos_safety.InputError`.
+
+    ## Observation Space
+    ``Box(n_beams + 11)``, float32:
+
+    | index | observation | unit |
+    |---|---|---|
+    | ``0 .. n-1`` | lidar range of beam ``k`` at body angle ``-pi + 2 pi k / n`` (``lidar_range``: no return) | m |
+    | ``n, n+1`` | local reference position in the body frame | m |
+    | ``n+2, n+3`` | cos, sin of the local reference heading in the body frame | - |
+    | ``n+4, n+5`` | goal position in the body frame | m |
+    | ``n+6, n+7`` | cos, sin of the goal heading in the body frame | - |
+    | ``n+8 .. n+10`` | the twist applied in the last step | m/s, rad/s |
+
+    ## Rewards
+    ``progress_weight * (advance along the global path, m) - collision_penalty * (contact onset)
+    - time_penalty * dt + goal_bonus * (goal reached)``; each term is in ``info["reward_terms"]``.
+
+    ## Episode End
+    ``terminated`` when the robot is within ``goal_tolerance`` metres and ``goal_yaw_tolerance``
+    radians of the goal, or at a contact onset if ``terminate_on_collision``. Truncation by the
+    registered ``max_episode_steps`` (300 s at 50 Hz).
+
+    ## Info
+    ``pose`` (world ``Pose2D``), ``reference`` (local reference in the body frame, ``Pose2D``),
+    ``reference_world``, ``goal``, ``free_region`` (``sos_safety.Polytope`` in the body frame,
+    pulled in by the margin), ``free_region_status`` (``"ok"``, ``"last_valid"`` or ``"invalid"``),
+    ``local_path`` (world polyline), ``collision`` (contact onset this step), ``collisions``
+    (count so far), ``clearance`` (m to the nearest obstacle, negative in contact), ``progress``,
+    ``distance_to_goal``, ``reward_terms``, ``timings`` (seconds: lidar, planning, free_region,
+    collision), ``is_success``, ``replanned``, ``stalled``. ``reset()`` returns the same keys.
+
+    ## Arguments
+    | argument | default | meaning |
+    |---|---|---|
+    | ``robot`` | ``"rectangle"`` | a name from ``envs.robots.ROBOT_NAMES`` or any ``sos_safety.Shape`` |
+    | ``control_rate`` | 50 | control steps per second (``control_dt = 1 / control_rate``) |
+    | ``v_max``, ``omega_max`` | 0.5, 1.0 | action bounds, m/s and rad/s |
+    | ``lidar_beams``, ``lidar_fov`` | 360, 2 pi | number of beams, field of view (rad) |
+    | ``lidar_range``, ``lidar_noise`` | 5, 0 | range (m), std of Gaussian range noise (m) |
+    | ``region_margin`` | 0.03 | m each region face keeps from each lidar point, plus half the beam spacing there |
+    | ``lookahead`` | 1.0 | distance of the local reference along the local path, m |
+    | ``goal_tolerance``, ``goal_yaw_tolerance`` | 0.2, 0.35 | success tolerances, m and rad |
+    | ``terminate_on_collision`` | False | end the episode at the first contact |
+    | ``progress_weight``, ``collision_penalty``, ``time_penalty``, ``goal_bonus`` | 1, 10, 0.1, 10 | reward weights |
+    | ``length``, ``width`` | 36, 8 | forest size, m |
+    | ``density`` | (0.1, 0.6) | trees per m^2 at the start and the goal end |
+    | ``tree_radius`` | (0.1, 0.25) | range of trunk radii, m |
+    | ``min_gap`` | 0.4 | narrowest passage between obstacles, m |
+    | ``world_seed`` | None | fix the forest (else drawn from the reset seed) |
+    | ``render_mode`` | None | ``"rgb_array"`` (top-down image) or ``"human"`` (PyBullet GUI) |
+    """
+
+    def __init__(
+        self,
+        *,
+        robot: str | Shape = "rectangle",
+        control_rate: float = 50.0,
+        v_max: float = 0.5,
+        omega_max: float = 1.0,
+        lidar_beams: int = 360,
+        lidar_fov: float = 2.0 * math.pi,
+        lidar_range: float = 5.0,
+        lidar_noise: float = 0.0,
+        region_margin: float = 0.03,
+        lookahead: float = 1.0,
+        goal_tolerance: float = 0.2,
+        goal_yaw_tolerance: float = 0.35,
+        terminate_on_collision: bool = False,
+        progress_weight: float = 1.0,
+        collision_penalty: float = 10.0,
+        time_penalty: float = 0.1,
+        goal_bonus: float = 10.0,
+        length: float = 36.0,
+        width: float = 8.0,
+        density: tuple[float, float] = (0.1, 0.6),
+        tree_radius: tuple[float, float] = (0.1, 0.25),
+        min_gap: float = 0.4,
+        world_seed: int | None = None,
+        render_mode: str | None = None,
+    ):
+        super().__init__(
+            robot=robot,
+            control_rate=control_rate,
+            v_max=v_max,
+            omega_max=omega_max,
+            lidar_beams=lidar_beams,
+            lidar_fov=lidar_fov,
+            lidar_range=lidar_range,
+            lidar_noise=lidar_noise,
+            region_margin=region_margin,
+            lookahead=lookahead,
+            goal_tolerance=goal_tolerance,
+            goal_yaw_tolerance=goal_yaw_tolerance,
+            terminate_on_collision=terminate_on_collision,
+            progress_weight=progress_weight,
+            collision_penalty=collision_penalty,
+            time_penalty=time_penalty,
+            goal_bonus=goal_bonus,
+            render_mode=render_mode,
+        )
+        if world_seed is not None and (not isinstance(world_seed, int) or isinstance(world_seed, bool)):
+            raise ConfigError(f"world_seed must be an integer or None, got {world_seed!r}")
+        self._forest_options = {
+            "length": length,
+            "width": width,
+            "density": tuple(density),
+            "tree_radius": tuple(tree_radius),
+            "min_gap": min_gap,
+            "route_clearance": self.region_margin + 0.02,
+        }
+        self.world_seed = world_seed
+        self._fixed_world: World | None = None
+        # Validate the forest options now, so that a bad option fails at construction.
+        forest_world(np.random.default_rng(0), self.robot, **{**self._forest_options, "density": (0.0, 0.0)})
+
+    def _make_world(self, rng: np.random.Generator) -> World:
+        if self.world_seed is not None:
+            if self._fixed_world is None:
+                self._fixed_world = forest_world(
+                    np.random.default_rng(self.world_seed), self.robot, **self._forest_options
+                )
+            return self._fixed_world
+        return forest_world(rng, self.robot, **self._forest_options)

@@ -1,0 +1,292 @@
+"""Convex free regions from a lidar scan, grown around the robot's footprint.
+
+The decomposition of Liu et al. 2017 (DecompUtil) fits a polygon around one path segment of a
+*point* robot: an ellipse seeded on the segment, then one half-plane through each remaining
+obstacle point, closest first, dropping every point beyond it. The controller here needs more:
+the region must contain the robot's whole current footprint, or no command can be certified.
+So the seed is the footprint swept along the segment towards the local reference:
+
+1. ``F`` is an outer polygon of the footprint (the polygon itself, or supporting half-planes of
+   an ellipse or general set on ``n_directions`` directions).
+2. Seed ``S = F (+) [0, t*] d`` with ``d`` the unit vector towards the reference and ``t*`` the
+   largest sweep (up to the reference, at most ``seed_length``, backed off by
+   ``seed_backoff``) that touches no obstacle point; computed exactly per point from the
+   interval of ``s`` with ``p - s d`` in ``F``.
+3. Each obstacle point ``p`` is treated as a disk of radius ``m_p = margin + range_p * dphi / 2``
+   (the distance a convex surface between two beams can bulge towards the sensor grows with
+   the beam spacing ``range_p * dphi``). Disks are taken closest to ``S`` first; for the disk of
+   ``p`` with ``q`` its nearest point of ``S``, the face has normal ``n = (p - q) / |p - q|`` and
+   offset ``n.p - m_p`` (tangent to the disk, separating it from ``S``: ``S`` lies in
+   ``n.x <= n.q``). Every disk lying beyond the new face is dropped; repeat until none is left.
+4. Four faces of a box aligned with ``d`` around ``S`` (``box_margin`` beyond it, inside the lidar
+   range) bound the region where the scan says nothing.
+
+The margin is never allowed to cut the footprint: a face is placed at ``max(n.p - m_p, h_F(n))``
+(``h_F`` the support function of ``F``), so a robot already closer than ``m_p`` to an obstacle
+point keeps a region it may stay in or leave, but it cannot move towards that point. The result
+is checked: no obstacle point lies inside, and :func:`sos_safety.certify` confirms that the
+footprint is contained; ``status`` says what happened (see :class:`FreeRegion`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from sos_safety import GeometryError, Polygon, Polytope, Shape, certify
+
+from .robots import footprint_polygon
+
+logger = logging.getLogger(__name__)
+
+#: Statuses of :class:`FreeRegion`.
+REGION_STATUSES = ("ok", "last_valid", "invalid")
+
+#: A face resting on the footprint keeps this clearance, so that rounding never uncertifies it.
+_CONTAIN_PAD = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class FreeRegion:
+    """A free region in the body frame and how it was obtained.
+
+    Attributes:
+        region: the convex polygon ``{x : A x <= b}`` (body frame), always a valid
+            :class:`~sos_safety.Polytope`.
+        status: ``"ok"`` (extracted from this scan, contains the footprint and no obstacle
+            point), ``"last_valid"`` (this scan's region failed its checks; the last valid region
+            moved into the current body frame is returned instead and contains the footprint) or
+            ``"invalid"`` (neither contains the footprint: the robot touches or overlaps a sensed
+            obstacle; the controller sees a region that does not contain the robot and stops).
+        seed_length: the sweep ``t*`` of the seed towards the reference, metres.
+        n_points: obstacle points that were considered (inside the box).
+        footprint_margin: distance from the footprint to the nearest face (``certify`` margin).
+        time: extraction wall time, seconds.
+    """
+
+    region: Polytope
+    status: str
+    seed_length: float
+    n_points: int
+    footprint_margin: float
+    time: float
+
+
+def _sweep_polygon(V: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
+    """Vertices (CCW) of the Minkowski sum of the convex polygon ``V`` (CCW) and ``[0, t d]``.
+
+    Edge ``k`` (from ``v_k`` to ``v_k+1``) moves by ``t d`` when its outward normal faces ``d``;
+    each vertex contributes its copies at the ends of its two edges, joined by a segment along
+    ``d`` where the two edges disagree.
+    """
+    E = np.roll(V, -1, axis=0) - V
+    faces = (E[:, 1] * d[0] - E[:, 0] * d[1]) >= 0  # outward normal (E_y, -E_x) . d >= 0
+    before = np.roll(faces, 1)  # edge k-1, which ends at v_k
+    pts = np.stack([V + (before * t)[:, None] * d, V + (faces * t)[:, None] * d], axis=1).reshape(-1, 2)
+    keep = np.stack([np.ones(len(V), dtype=bool), before != faces], axis=1).reshape(-1)
+    return pts[keep]
+
+
+def _sweep_interval(m: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ``m`` (points x faces), the interval ``[lo, hi]`` of ``s`` with ``-s k <= m``
+    on every face (empty when ``lo > hi``)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -m / k[None, :]
+    pos, neg = k > 1e-12, k < -1e-12
+    lo = np.max(np.where(pos[None, :], bound, -np.inf), axis=1)
+    hi = np.min(np.where(neg[None, :], bound, np.inf), axis=1)
+    parallel_out = np.any(~(pos | neg)[None, :] & (m < 0), axis=1)  # never inside along d
+    return np.where(parallel_out, np.inf, lo), np.where(parallel_out, -np.inf, hi)
+
+
+def _project_to_polygon(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest points ``(N, 2)`` on the boundary of convex polygon ``V`` and their distances."""
+    E = np.roll(V, -1, axis=0) - V  # (K, 2)
+    rel = P[:, None, :] - V[None, :, :]  # (N, K, 2)
+    t = np.clip(np.einsum("nkj,kj->nk", rel, E) / np.einsum("kj,kj->k", E, E), 0.0, 1.0)
+    Q = V[None, :, :] + t[..., None] * E[None, :, :]
+    d2 = np.einsum("nkj,nkj->nk", P[:, None, :] - Q, P[:, None, :] - Q)
+    k = np.argmin(d2, axis=1)
+    rows = np.arange(len(P))
+    return Q[rows, k], np.sqrt(d2[rows, k])
+
+
+class FreeRegionExtractor:
+    """Builds free regions for one robot shape (precomputes its outer polygon).
+
+    Args:
+        robot: the sos_safety shape, body frame.
+        margin: distance in metres every face keeps from every obstacle point (on top of the
+            beam-spacing term); a pose certified on the boundary then does not touch anything
+            that the scan can miss between beams.
+        beam_spacing: angle between lidar beams, radians (``dphi``; 0 disables the range term).
+        max_range: lidar range; the bounding box stays inside this disk.
+        seed_length: longest sweep of the seed towards the reference, metres.
+        seed_backoff: the sweep stops this far before the first obstacle point it would touch.
+        box_margin: the bounding box extends this far beyond the seed, metres (clipped so that
+            its corners stay within ``max_range``).
+        n_directions: directions of the outer polygon of non-polygonal shapes.
+    """
+
+    def __init__(
+        self,
+        robot: Shape,
+        *,
+        margin: float = 0.03,
+        beam_spacing: float = 2.0 * math.pi / 360,
+        max_range: float = 5.0,
+        seed_length: float = 1.5,
+        seed_backoff: float = 0.1,
+        box_margin: float = 2.0,
+        n_directions: int = 24,
+    ):
+        for name, value, lo in (
+            ("margin", margin, 0.0),
+            ("beam_spacing", beam_spacing, 0.0),
+            ("seed_length", seed_length, 0.0),
+            ("seed_backoff", seed_backoff, 0.0),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= lo):
+                raise GeometryError(f"FreeRegionExtractor {name} must be a finite number >= {lo}, got {value!r}")
+        for name, value in (("max_range", max_range), ("box_margin", box_margin)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise GeometryError(f"FreeRegionExtractor {name} must be a positive finite number, got {value!r}")
+        if not isinstance(robot, Shape):
+            raise GeometryError(f"robot must be a sos_safety shape, got {type(robot).__name__}")
+        self.robot = robot
+        self.margin, self.beam_spacing, self.max_range = float(margin), float(beam_spacing), float(max_range)
+        self.seed_length, self.seed_backoff, self.box_margin = (
+            float(seed_length),
+            float(seed_backoff),
+            float(box_margin),
+        )
+        outer = Polygon(footprint_polygon(robot, n_directions))  # F, contains the robot
+        self.G, self.h, self.V = outer.normals, outer.offsets, outer.vertices
+        if box_margin + robot.radius >= max_range:
+            raise GeometryError("FreeRegionExtractor box_margin + robot radius must be below max_range")
+        self._last_world = None  # (region in world frame) of the last valid extraction
+
+    def reset(self) -> None:
+        """Forget the last valid region (call at episode start)."""
+        self._last_world = None
+
+    # ------------------------------------------------------------------------------------------
+    def sweep_length(self, points: np.ndarray, d: np.ndarray, limit: float) -> float:
+        """Largest ``t <= limit`` such that the sweep ``F (+) [0, t] d`` comes no closer than
+        ``margin`` to any point it approaches, minus the back-off.
+
+        For each point, ``s`` in ``[lo, hi]`` is when ``p - s d`` lies in ``F`` grown by the
+        margin; the sweep must stop at ``lo`` if ``lo > 0``. A point already within the margin
+        (``lo <= 0``) blocks only when the sweep would reach it, at the ``lo`` of ``F`` itself.
+        """
+        if limit <= 0 or len(points) == 0:
+            return max(limit, 0.0)
+        k = self.G @ d  # (K,)
+        m = self.h[None, :] - points @ self.G.T  # h - g.p, (N, K): p - s d in F iff -s k <= m
+        lo_F, hi_F = _sweep_interval(m, k)
+        lo_c, hi_c = _sweep_interval(m + self.margin, k)
+        block = np.where(lo_c > 0, lo_c, np.where(lo_F > 0, lo_F, np.inf))
+        block = np.where((lo_c <= hi_c) & (hi_c >= 0), block, np.inf)
+        block = np.where((lo_c <= 0) & ~((lo_F <= hi_F) & (lo_F > 0)), np.inf, block)
+        t_hit = float(block.min())
+        return float(np.clip(min(t_hit - self.seed_backoff, limit), 0.0, limit))
+
+    def build(
+        self, points: np.ndarray, target: np.ndarray, ranges: np.ndarray | None = None
+    ) -> tuple[Polytope, float, int]:
+        """The region for obstacle ``points`` (body frame) and the reference position ``target``.
+
+        Returns ``(region, seed_length, n_points_considered)``. Points inside the footprint (the
+        robot overlaps them) cannot be separated and are ignored here; :meth:`extract` reports
+        such a region as not valid.
+        """
+        P = np.asarray(points, dtype=float).reshape(-1, 2)
+        target = np.asarray(target, dtype=float).reshape(2)
+        r = np.hypot(*target)
+        d = target / r if r > 1e-9 else np.array([1.0, 0.0])
+        if ranges is None:
+            ranges = np.hypot(P[:, 0], P[:, 1])
+        m_p = self.margin + 0.5 * self.beam_spacing * np.asarray(ranges, dtype=float).reshape(-1)
+        t = self.sweep_length(P, d, min(r, self.seed_length))
+        S = _sweep_polygon(self.V, d, t) if t > 1e-9 else self.V
+
+        # Bounding box aligned with d around S, its corners inside the lidar disk.
+        e = np.array([-d[1], d[0]])
+        box_dirs = np.stack([d, -d, e, -e])
+        h_S = (box_dirs @ S.T).max(axis=1)
+        reach = np.hypot(max(h_S[0], h_S[1]), max(h_S[2], h_S[3]))
+        grow = min(self.box_margin, max((self.max_range - 1e-3 - reach) / math.sqrt(2.0), 0.0))
+        box_b = h_S + grow
+
+        # Only disks that reach into the box matter.
+        inside_box = np.all(P @ box_dirs.T - m_p[:, None] < box_b[None, :], axis=1)
+        P, m_p = P[inside_box], m_p[inside_box]
+        in_F = np.all(P @ self.G.T <= self.h[None, :], axis=1)
+        P, m_p = P[~in_F], m_p[~in_F]
+        faces_A, faces_b = [box_dirs], [box_b]
+        if len(P):
+            Q, dist = _project_to_polygon(P, S)
+            touching = dist < 1e-9  # on the seed's boundary: no usable normal, treat as overlap
+            P, m_p, Q, dist = P[~touching], m_p[~touching], Q[~touching], dist[~touching]
+        if len(P):
+            # A robot already closer than its margin to some point gets all margins scaled down
+            # uniformly, so that every face still separates the seed from every disk. (Clamping
+            # single faces onto the footprint instead lets the robot slide along a face that is
+            # tilted against the obstacle surface and creep closer step after step.)
+            kappa = min(1.0, float(np.min(dist / np.maximum(m_p, 1e-12))))
+            m_p = kappa * m_p
+            N = (P - Q) / dist[:, None]
+            proj = np.einsum("ij,ij->i", N, P)
+            order = np.argsort(dist - m_p)
+            active = np.ones(len(P), dtype=bool)
+            for i in order:
+                if not active[i]:
+                    continue
+                n = N[i]
+                # Rounding only: the face never comes closer to the footprint than _CONTAIN_PAD.
+                off = max(proj[i] - m_p[i], float((self.V @ n).max()) + _CONTAIN_PAD)
+                active &= P @ n - m_p < off - 1e-12  # drop every disk entirely beyond the face
+                active[i] = False
+                faces_A.append(n[None, :])
+                faces_b.append(np.array([off]))
+        A = np.vstack(faces_A)
+        b = np.concatenate(faces_b)
+        return Polytope(A, b), t, int(inside_box.sum())
+
+    def extract(
+        self,
+        points: np.ndarray,
+        target: np.ndarray,
+        ranges: np.ndarray | None = None,
+        world_pose=None,
+    ) -> FreeRegion:
+        """Build and check the region; fall back to the last valid one if the check fails.
+
+        Args:
+            points: ``(N, 2)`` obstacle points in the body frame (lidar hits).
+            target: the local reference position in the body frame (the seed's direction).
+            ranges: ``(N,)`` measured ranges of the points (default ``|p|``), for the beam term.
+            world_pose: the robot's world :class:`~sos_safety.Pose2D`; needed to keep and reuse
+                the last valid region across steps (without it there is no fallback).
+        """
+        t0 = time.perf_counter()
+        P = np.asarray(points, dtype=float).reshape(-1, 2)
+        region, seed, n = self.build(P, target, ranges)
+        cert = certify(self.robot, region)
+        no_point_inside = not np.any(region.contains(P, tol=-1e-9))
+        if cert.contained and no_point_inside:
+            if world_pose is not None:
+                self._last_world = region.transform(world_pose.inverse())  # body -> world frame
+            return FreeRegion(region, "ok", seed, n, cert.margin, time.perf_counter() - t0)
+        if self._last_world is not None and world_pose is not None:
+            last = self._last_world.transform(world_pose)
+            last_cert = certify(self.robot, last)
+            if last_cert.contained:
+                logger.debug("free region failed its check; reusing the last valid region")
+                return FreeRegion(last, "last_valid", seed, n, last_cert.margin, time.perf_counter() - t0)
+        logger.debug("free region does not contain the footprint (margin %.3g m)", cert.margin)
+        return FreeRegion(region, "invalid", seed, n, cert.margin, time.perf_counter() - t0)

@@ -1,0 +1,94 @@
+"""A planar 2-D lidar cast with PyBullet's ``rayTestBatch``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from sos_safety import ConfigError, Pose2D
+
+
+@dataclass(frozen=True, eq=False)
+class LidarScan:
+    """One scan.
+
+    Attributes:
+        ranges: ``(n_beams,)`` measured range per beam, metres; ``max_range`` where nothing was hit.
+        hit: ``(n_beams,)`` bool, the beam returned an obstacle within range.
+        angles: ``(n_beams,)`` beam angles in the body frame, radians.
+        points: ``(n_hits, 2)`` hit points in the body frame (beams with ``hit``).
+    """
+
+    ranges: np.ndarray
+    hit: np.ndarray
+    angles: np.ndarray
+    points: np.ndarray
+
+    @property
+    def hit_ranges(self) -> np.ndarray:
+        return self.ranges[self.hit]
+
+
+class Lidar:
+    """``n_beams`` rays over ``fov`` radians (centred on the body x axis), at ``height`` metres.
+
+    Gaussian range noise of standard deviation ``noise_std`` (metres) is added to returns, drawn
+    from the generator passed to :meth:`scan` so that episodes stay reproducible; noisy ranges are
+    clipped to ``[0, max_range]``. Rays ignore the robot itself (its collision filter group).
+    """
+
+    def __init__(
+        self,
+        client: int,
+        *,
+        n_beams: int = 360,
+        fov: float = 2.0 * math.pi,
+        max_range: float = 5.0,
+        height: float = 0.2,
+        noise_std: float = 0.0,
+        ignore_group: int = 0,
+        threads: int = 1,
+    ):
+        if not isinstance(n_beams, int) or n_beams < 3:
+            raise ConfigError(f"lidar_beams must be an integer >= 3, got {n_beams!r}")
+        if not (math.isfinite(fov) and 0 < fov <= 2.0 * math.pi):
+            raise ConfigError(f"lidar_fov must be in (0, 2 pi], got {fov!r}")
+        if not (math.isfinite(max_range) and max_range > 0):
+            raise ConfigError(f"lidar_range must be a positive number, got {max_range!r}")
+        if not (math.isfinite(noise_std) and noise_std >= 0):
+            raise ConfigError(f"lidar_noise must be a finite number >= 0, got {noise_std!r}")
+        self.client, self.n_beams, self.fov = client, n_beams, float(fov)
+        self.max_range, self.height, self.noise_std = float(max_range), float(height), float(noise_std)
+        full = math.isclose(fov, 2.0 * math.pi)
+        self.angles = (
+            np.arange(n_beams) * (fov / n_beams) - math.pi if full else np.linspace(-fov / 2, fov / 2, n_beams)
+        )
+        self.beam_spacing = fov / n_beams if full else fov / (n_beams - 1)
+        self._dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+        self._mask = 0xFFFF & ~ignore_group if ignore_group else -1
+        self._threads = threads
+
+    def scan(self, pose: Pose2D, rng: np.random.Generator | None = None) -> LidarScan:
+        """Cast all beams from ``pose`` (world frame)."""
+        d_world = self._dirs @ pose.rotation.T
+        origin = np.array([pose.x, pose.y, self.height])
+        frm = np.broadcast_to(origin, (self.n_beams, 3))
+        to = frm + np.column_stack([d_world * self.max_range, np.zeros(self.n_beams)])
+        results = p.rayTestBatch(
+            frm.tolist(),
+            to.tolist(),
+            numThreads=self._threads,
+            collisionFilterMask=self._mask,
+            physicsClientId=self.client,
+        )
+        fraction = np.fromiter((r[2] for r in results), dtype=float, count=self.n_beams)
+        hit = np.fromiter((r[0] >= 0 for r in results), dtype=bool, count=self.n_beams)
+        ranges = np.where(hit, fraction * self.max_range, self.max_range)
+        if self.noise_std > 0 and rng is not None:
+            noisy = ranges + rng.normal(0.0, self.noise_std, self.n_beams)
+            ranges = np.where(hit, np.clip(noisy, 0.0, self.max_range), ranges)
+        points = self._dirs[hit] * ranges[hit, None]
+        return LidarScan(ranges, hit, self.angles, points)

@@ -1,0 +1,89 @@
+"""The paper's metrics (Sec. IV-A.2), computed the same way for every method from a recorded episode.
+
+Definitions (per run):
+
+* **pose tracking error**: root-mean-square, over the control steps, of the distance from the
+  robot's position to the local reference path it was given at that step (``info["local_path"]``:
+  the global path, or the JPS path when replanned; the corridor centreline in the L-turn), m;
+* **collisions**: number of contact onsets (``info["collisions"]`` at the end);
+* **success**: the goal was reached (``info["is_success"]``) with zero collisions;
+* **eta** ``= D_a / D_s``: driven path length over the straight start-goal distance;
+* **traversing time**: simulated seconds until the goal was reached (or the episode ended);
+* **map processing time**: free-region extraction per step (``info["timings"]["free_region"]``), ms;
+* **optimization time**: the controller's solve time per step (reported by the agent), ms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .local_planner import polyline_project
+
+
+@dataclass
+class EpisodeRecorder:
+    """Collects what :func:`episode_metrics` needs, one :meth:`add` per ``reset``/``step`` info.
+
+    Args:
+        control_dt: the environment's control period, seconds.
+    """
+
+    control_dt: float
+    positions: list = field(default_factory=list)
+    path_distances: list = field(default_factory=list)
+    map_times: list = field(default_factory=list)
+    solve_times: list = field(default_factory=list)
+    clearances: list = field(default_factory=list)
+    collisions: int = 0
+    success: bool = False
+    start: np.ndarray | None = None
+    goal: np.ndarray | None = None
+
+    def add(self, info: dict, solve_time: float | None = None) -> None:
+        """Record one step's ``info`` (and the controller's solve time for it, if any)."""
+        pose = info["pose"]
+        p = pose.translation
+        if self.start is None:
+            self.start = p
+            self.goal = info["goal"].translation
+        self.positions.append(p)
+        path = info.get("local_path")
+        if path is not None and len(path) >= 2:
+            self.path_distances.append(polyline_project(np.asarray(path), p)[1])
+        self.map_times.append(info["timings"]["free_region"])
+        self.clearances.append(info["clearance"])
+        if solve_time is not None:
+            self.solve_times.append(solve_time)
+        self.collisions = int(info["collisions"])
+        self.success = self.success or bool(info.get("is_success", False))
+
+
+def _stats(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"min": float("nan"), "max": float("nan"), "avg": float("nan")}
+    return {"min": float(v.min()), "max": float(v.max()), "avg": float(v.mean())}
+
+
+def episode_metrics(record: EpisodeRecorder) -> dict:
+    """The metrics of one recorded run (see the module docstring for the definitions)."""
+    P = np.asarray(record.positions, dtype=float)
+    driven = float(np.hypot(*np.diff(P, axis=0).T).sum()) if len(P) > 1 else 0.0
+    straight = float(np.hypot(*(record.goal - record.start))) if record.start is not None else float("nan")
+    d = np.asarray(record.path_distances, dtype=float)
+    steps = max(len(P) - 1, 0)
+    return {
+        "tracking_error": float(np.sqrt(np.mean(d**2))) if d.size else float("nan"),
+        "collisions": record.collisions,
+        "success": bool(record.success and record.collisions == 0),
+        "reached_goal": bool(record.success),
+        "eta": driven / straight if straight > 0 else float("nan"),
+        "path_length": driven,
+        "traversing_time": steps * record.control_dt,
+        "map_processing_ms": {k: 1e3 * v for k, v in _stats(record.map_times).items()},
+        "optimization_ms": {k: 1e3 * v for k, v in _stats(record.solve_times).items()},
+        "min_clearance": float(np.min(record.clearances)) if record.clearances else float("nan"),
+        "steps": steps,
+    }
