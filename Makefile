@@ -14,6 +14,7 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(PY) scripts/bench_solver.py --scenarios 200
+	$(PY) scripts/navigate.py --env lturn --robots all --workers 2
 
 test: $(STAMP)
 	$(PY) -m ruff check sos_safety envs agents scripts tests

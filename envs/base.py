@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -21,13 +22,44 @@ from sos_safety.geometry import wrap_angle
 
 from .free_region import FreeRegion, FreeRegionExtractor
 from .lidar import Lidar
-from .local_planner import LocalPlanner, polyline_length
+from .local_planner import LocalPlanner
 from .rendering import TopDownRenderer
 from .robots import footprint_polygon, inscribed_radius, make_robot
-from .scene import BulletScene
+from .scene import ROBOT_GROUP, BulletScene
 from .worlds import World
 
 logger = logging.getLogger(__name__)
+
+
+class StageTimings(Mapping):
+    """Seconds spent per stage of the step (``lidar``, ``planning``, ``free_region``, ``collision``).
+
+    A read-only mapping. These are wall-clock measurements of the machine, not part of the
+    episode, so two ``StageTimings`` compare equal when they time the same stages: determinism
+    checks (Gymnasium's ``check_env``, replay tests) then compare episodes, not machine load.
+    """
+
+    __slots__ = ("_values",)
+
+    def __init__(self, **values: float):
+        self._values = values
+
+    def __getitem__(self, key: str) -> float:
+        return self._values[key]
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, StageTimings) and self._values.keys() == other._values.keys()
+
+    __hash__ = None
+
+    def __repr__(self) -> str:
+        return "StageTimings(" + ", ".join(f"{k}={1e3 * v:.3f} ms" for k, v in self._values.items()) + ")"
 
 
 def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
@@ -91,23 +123,28 @@ class PlanarNavEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(self.control_rate))}
 
+        lidar_noise = _positive("lidar_noise", lidar_noise, allow_zero=True)
         self._scene = BulletScene(gui=render_mode == "human")
-        self._lidar = Lidar(
-            self._scene.client,
-            n_beams=lidar_beams,
-            fov=float(lidar_fov),
-            max_range=self.lidar_range,
-            noise_std=_positive("lidar_noise", lidar_noise, allow_zero=True),
-            ignore_group=4,
-        )
-        box = min(2.0, 0.6 * self.lidar_range)
+        try:
+            self._lidar = Lidar(
+                self._scene.client,
+                n_beams=lidar_beams,
+                fov=lidar_fov,
+                max_range=self.lidar_range,
+                noise_std=lidar_noise,
+                ignore_group=ROBOT_GROUP,
+            )
+        except ConfigError:
+            self._scene.close()  # do not leak the physics client of a rejected configuration
+            raise
+        # The region's box reaches 2 m beyond the seed (less for short lidars), inside the range.
         self._extractor = FreeRegionExtractor(
             self.robot,
             margin=self.region_margin,
             beam_spacing=self._lidar.beam_spacing,
             max_range=self.lidar_range,
             seed_length=min(1.5, 0.5 * self.lidar_range),
-            box_margin=max(min(box, self.lidar_range - self.robot.radius - 0.2), 0.1),
+            box_margin=max(min(2.0, 0.6 * self.lidar_range, self.lidar_range - self.robot.radius - 0.2), 0.1),
         )
         self._footprint = footprint_polygon(self.robot)
         self._inscribed = inscribed_radius(self.robot)
@@ -163,9 +200,8 @@ class PlanarNavEnv(gym.Env):
             sensor_range=self.lidar_range,
             control_dt=self.control_dt,
             lookahead=self.lookahead,
+            block_radius=self._inscribed,
         )
-        self._start_distance = float(np.hypot(*(world.goal.translation - world.start.translation)))
-        self._path_length = polyline_length(world.path)
         self._progress = self._planner.progress(self.pose.translation)
         self._scene.set_robot_pose(self.pose)
         obs, info = self._sense(collision=False, terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0))
@@ -239,7 +275,7 @@ class PlanarNavEnv(gym.Env):
         t1 = time.perf_counter()
         points_world = self.pose.transform(scan.points)
         if self.uses_planner:
-            local = self._planner.update(self.pose, points_world)
+            local = self._planner.update(self.pose, points_world, self._progress)
             reference_world, local_path = local.reference, local.path
         else:
             reference_world, local_path = self.world.goal, self.world.path
@@ -279,7 +315,7 @@ class PlanarNavEnv(gym.Env):
             "progress": self._progress,
             "distance_to_goal": float(np.hypot(*(self.world.goal.translation - self.pose.translation))),
             "reward_terms": terms,
-            "timings": {"lidar": t1 - t0, "planning": t2 - t1, "free_region": t3 - t2, "collision": t_collision},
+            "timings": StageTimings(lidar=t1 - t0, planning=t2 - t1, free_region=t3 - t2, collision=t_collision),
             "is_success": self._goal_reached(),
         }
         if self.uses_planner:

@@ -9,7 +9,7 @@ import numpy as np
 from sos_safety import ConfigError, Shape
 
 from .base import PlanarNavEnv
-from .worlds import World, forest_world
+from .worlds import World, check_forest_options, forest_world
 
 
 class ForestEnv(PlanarNavEnv):
@@ -149,8 +149,7 @@ class ForestEnv(PlanarNavEnv):
         }
         self.world_seed = world_seed
         self._fixed_world: World | None = None
-        # Validate the forest options now, so that a bad option fails at construction.
-        forest_world(np.random.default_rng(0), self.robot, **{**self._forest_options, "density": (0.0, 0.0)})
+        check_forest_options(**self._forest_options)  # a bad option fails at construction
 
     def _make_world(self, rng: np.random.Generator) -> World:
         if self.world_seed is not None:

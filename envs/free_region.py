@@ -60,8 +60,10 @@ class FreeRegion:
         status: ``"ok"`` (extracted from this scan, contains the footprint and no obstacle
             point), ``"last_valid"`` (this scan's region failed its checks; the last valid region
             moved into the current body frame is returned instead and contains the footprint) or
-            ``"invalid"`` (neither contains the footprint: the robot touches or overlaps a sensed
-            obstacle; the controller sees a region that does not contain the robot and stops).
+            ``"invalid"`` (neither is usable: the robot overlaps a sensed obstacle). The documented
+            stop: ``region`` is then the footprint's outer polygon scaled by one half, which does
+            not contain the robot, so :class:`~sos_safety.SafeTwistController` returns the zero
+            twist with status ``"unsafe_start"``, never a certified motion.
         seed_length: the sweep ``t*`` of the seed towards the reference, metres.
         n_points: obstacle points that were considered (inside the box).
         footprint_margin: distance from the footprint to the nearest face (``certify`` margin).
@@ -168,11 +170,11 @@ class FreeRegionExtractor:
         self.G, self.h, self.V = outer.normals, outer.offsets, outer.vertices
         if box_margin + robot.radius >= max_range:
             raise GeometryError("FreeRegionExtractor box_margin + robot radius must be below max_range")
-        self._last_world = None  # (region in world frame) of the last valid extraction
+        self._last_valid = None  # (region, world pose of its body frame) of the last valid extraction
 
     def reset(self) -> None:
         """Forget the last valid region (call at episode start)."""
-        self._last_world = None
+        self._last_valid = None
 
     # ------------------------------------------------------------------------------------------
     def sweep_length(self, points: np.ndarray, d: np.ndarray, limit: float) -> float:
@@ -280,13 +282,15 @@ class FreeRegionExtractor:
         no_point_inside = not np.any(region.contains(P, tol=-1e-9))
         if cert.contained and no_point_inside:
             if world_pose is not None:
-                self._last_world = region.transform(world_pose.inverse())  # body -> world frame
+                self._last_valid = (region, world_pose)  # moved into a new frame only when needed
             return FreeRegion(region, "ok", seed, n, cert.margin, time.perf_counter() - t0)
-        if self._last_world is not None and world_pose is not None:
-            last = self._last_world.transform(world_pose)
+        if self._last_valid is not None and world_pose is not None:
+            last_region, last_pose = self._last_valid
+            last = last_region.transform(world_pose.relative_to(last_pose))
             last_cert = certify(self.robot, last)
             if last_cert.contained:
                 logger.debug("free region failed its check; reusing the last valid region")
                 return FreeRegion(last, "last_valid", seed, n, last_cert.margin, time.perf_counter() - t0)
-        logger.debug("free region does not contain the footprint (margin %.3g m)", cert.margin)
-        return FreeRegion(region, "invalid", seed, n, cert.margin, time.perf_counter() - t0)
+        logger.debug("no valid free region: the robot overlaps the scan (footprint margin %.3g m)", cert.margin)
+        stop = Polytope(self.G, 0.5 * self.h)  # inside the footprint: the controller can only stop
+        return FreeRegion(stop, "invalid", seed, n, certify(self.robot, stop).margin, time.perf_counter() - t0)

@@ -50,16 +50,17 @@ class Lidar:
         height: float = 0.2,
         noise_std: float = 0.0,
         ignore_group: int = 0,
-        threads: int = 1,
+        threads: int = 0,
     ):
-        if not isinstance(n_beams, int) or n_beams < 3:
+        if not isinstance(n_beams, int) or isinstance(n_beams, bool) or n_beams < 3:
             raise ConfigError(f"lidar_beams must be an integer >= 3, got {n_beams!r}")
-        if not (math.isfinite(fov) and 0 < fov <= 2.0 * math.pi):
-            raise ConfigError(f"lidar_fov must be in (0, 2 pi], got {fov!r}")
-        if not (math.isfinite(max_range) and max_range > 0):
-            raise ConfigError(f"lidar_range must be a positive number, got {max_range!r}")
-        if not (math.isfinite(noise_std) and noise_std >= 0):
-            raise ConfigError(f"lidar_noise must be a finite number >= 0, got {noise_std!r}")
+        for name, value, ok in (
+            ("lidar_fov", fov, lambda v: 0 < v <= 2.0 * math.pi),
+            ("lidar_range", max_range, lambda v: v > 0),
+            ("lidar_noise", noise_std, lambda v: v >= 0),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and ok(value)):
+                raise ConfigError(f"{name} out of range or not a number: {value!r}")
         self.client, self.n_beams, self.fov = client, n_beams, float(fov)
         self.max_range, self.height, self.noise_std = float(max_range), float(height), float(noise_std)
         full = math.isclose(fov, 2.0 * math.pi)
@@ -73,12 +74,11 @@ class Lidar:
 
     def scan(self, pose: Pose2D, rng: np.random.Generator | None = None) -> LidarScan:
         """Cast all beams from ``pose`` (world frame)."""
-        d_world = self._dirs @ pose.rotation.T
-        origin = np.array([pose.x, pose.y, self.height])
-        frm = np.broadcast_to(origin, (self.n_beams, 3))
-        to = frm + np.column_stack([d_world * self.max_range, np.zeros(self.n_beams)])
+        to = np.empty((self.n_beams, 3))
+        to[:, :2] = self._dirs @ (self.max_range * pose.rotation.T) + pose.translation
+        to[:, 2] = self.height
         results = p.rayTestBatch(
-            frm.tolist(),
+            [[pose.x, pose.y, self.height]] * self.n_beams,
             to.tolist(),
             numThreads=self._threads,
             collisionFilterMask=self._mask,

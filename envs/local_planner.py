@@ -17,8 +17,12 @@ planner does not send the robot at gaps the certified controller must refuse). E
 Progress monitoring: the reactive controller can stall in front of an obstacle whose face
 points at the reference (a local minimum) or at a gap the point planner deems passable but the
 body does not fit. When the robot advances less than ``stall_distance`` along the global path in
-``stall_time`` seconds, a virtual obstacle of the robot's radius is put on the local path just
-ahead of it (kept for ``memory_time`` seconds) and the planner replans around it.
+``stall_time`` seconds, a virtual obstacle (a disk of the robot's inscribed radius) is put on the
+local path just ahead of it, kept for ``memory_time`` seconds, and the planner replans around
+it. If the robot stalls again at a spot already blocked, or JPS finds no way out, it backs out:
+the reference follows the robot's own recent trajectory backwards (with the headings it had
+there) for ``backtrack_distance`` metres, then the planner replans with the blocked spots in
+memory.
 """
 
 from __future__ import annotations
@@ -32,52 +36,9 @@ import numpy as np
 from sos_safety import Pose2D
 
 from .planning import OccupancyGrid, plan
+from .polyline import Polyline
 
 logger = logging.getLogger(__name__)
-
-
-def polyline_project(path: np.ndarray, point: np.ndarray) -> tuple[float, float, int]:
-    """``(arc_length, distance, segment)`` of the point of ``path`` nearest to ``point``."""
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    t = np.clip(np.einsum("ij,ij->i", point - a, ab) / L2, 0.0, 1.0)
-    q = a + t[:, None] * ab
-    d = np.hypot(*(q - point).T)
-    k = int(np.argmin(d))
-    seg = np.sqrt(L2)
-    s = float(seg[:k].sum() + t[k] * seg[k])
-    return s, float(d[k]), k
-
-
-def polyline_point(path: np.ndarray, s: float) -> tuple[np.ndarray, float]:
-    """Point at arc length ``s`` (clamped) and the heading of the segment it lies on."""
-    seg = np.hypot(*np.diff(path, axis=0).T)
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    s = float(np.clip(s, 0.0, cum[-1]))
-    k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
-    while seg[k] < 1e-12 and k > 0:
-        k -= 1
-    t = (s - cum[k]) / max(seg[k], 1e-12)
-    d = path[k + 1] - path[k]
-    return path[k] + t * d, math.atan2(d[1], d[0])
-
-
-def polyline_length(path: np.ndarray) -> float:
-    return float(np.hypot(*np.diff(path, axis=0).T).sum())
-
-
-def points_near_polyline(points: np.ndarray, path: np.ndarray, radius: float) -> bool:
-    """Some point lies within ``radius`` of the polyline."""
-    if len(points) == 0 or len(path) < 2:
-        return False
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    rel = points[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("nkj,kj->nk", rel, ab) / L2, 0.0, 1.0)
-    d = rel - t[..., None] * ab[None]
-    return bool(np.any(np.einsum("nkj,nkj->nk", d, d) < radius * radius))
 
 
 @dataclass
@@ -109,52 +70,79 @@ class LocalPlanner:
         stall_distance: float = 0.15,
         memory_time: float = 20.0,
         max_deviation: float = 0.6,
+        backtrack_distance: float = 1.5,
+        block_radius: float | None = None,
     ):
-        self.global_path = np.asarray(global_path, dtype=float)
+        self.global_path = Polyline(global_path)
         self.goal = goal
         self.inflation, self.robot_radius = float(inflation), float(robot_radius)
+        self.block_radius = float(block_radius) if block_radius is not None else 0.5 * self.robot_radius
         self.sensor_range, self.dt = float(sensor_range), float(control_dt)
         self.lookahead, self.resolution = float(lookahead), float(resolution)
         self.horizon = float(horizon) if horizon is not None else 0.8 * self.sensor_range
         self.stall_steps = max(1, int(round(stall_time / self.dt)))
         self.stall_distance, self.max_deviation = float(stall_distance), float(max_deviation)
         self.memory_steps = int(round(memory_time / self.dt))
-        self.total_length = polyline_length(self.global_path)
+        self.backtrack_distance = float(backtrack_distance)
         self.reset()
 
     def reset(self) -> None:
-        self.path: np.ndarray | None = None
+        self.path: Polyline | None = None
         self.step_count = 0
         self.progress_history: list[float] = []
         self.virtual: list[tuple[np.ndarray, int]] = []  # (centre, expiry step)
+        self.history: list[np.ndarray] = []  # driven poses (x, y, yaw), for backing out
+        self.backtrack: tuple[Polyline, np.ndarray] | None = None  # (path, yaw per vertex)
         self.n_replans = 0
         self.n_stalls = 0
+        self.n_backtracks = 0
+        self._stuck = False
 
     def progress(self, position: np.ndarray) -> float:
         """Arc length of the robot's projection on the global path."""
-        return polyline_project(self.global_path, position)[0]
+        return self.global_path.project(position)[0]
 
     # ------------------------------------------------------------------------------------------
-    def update(self, pose: Pose2D, points_world: np.ndarray) -> LocalPlan:
+    def update(self, pose: Pose2D, points_world: np.ndarray, progress: float | None = None) -> LocalPlan:
+        """One planning step from the robot's world ``pose`` and the scan's world points
+        (``progress``: the robot's arc length on the global path, if already known)."""
         self.step_count += 1
         pos = pose.translation
-        s_robot = self.progress(pos)
-        stalled = self._check_stall(s_robot, pos)
+        self._record(pose)
         self.virtual = [(c, e) for c, e in self.virtual if e > self.step_count]
         obstacles = points_world
         if self.virtual:
             obstacles = np.vstack([points_world, self._virtual_points()])
+        if self.backtrack is not None:
+            reference = self._backtrack_reference(pos)
+            if reference is not None:
+                return LocalPlan(reference, self.backtrack[0].points, False, False)
+            self.path = None  # backed out: plan afresh
 
-        s_goal = min(s_robot + self.horizon, self.total_length)
-        local_goal, _ = polyline_point(self.global_path, s_goal)
-        replanned = False
-        if stalled or not self._path_valid(pos, local_goal, obstacles):
-            replanned = True
-            self.path = self._replan(pos, s_robot, s_goal, local_goal, obstacles)
-        return LocalPlan(self._reference(pos), self.path, replanned, stalled)
+        s_robot = self.progress(pos) if progress is None else progress
+        stalled = self._check_stall(s_robot, pos)
+        s_goal = min(s_robot + self.horizon, self.global_path.length)
+        local_goal, _ = self.global_path.point_at(s_goal)
+        s_path = None if stalled else self._valid_path_position(pos, local_goal, obstacles)
+        replanned = s_path is None
+        if replanned:
+            path = self._replan(pos, s_goal, local_goal, obstacles)
+            if path is None or (stalled and self._stuck):
+                if self._start_backtrack():
+                    return LocalPlan(self._backtrack_reference(pos), self.backtrack[0].points, True, stalled)
+                path = self._straight(pos, s_goal, local_goal)
+            self.path = path
+            s_path = self.path.project(pos)[0]
+        return LocalPlan(self._reference(pos, s_path), self.path.points, replanned, stalled)
 
     # ------------------------------------------------------------------------------------------
+    def _record(self, pose: Pose2D) -> None:
+        if not self.history or np.hypot(*(self.history[-1][:2] - pose.translation)) > 0.02:
+            self.history.append(pose.as_array())
+            del self.history[: -int(10 * self.backtrack_distance / 0.02)]
+
     def _check_stall(self, s_robot: float, pos: np.ndarray) -> bool:
+        self._stuck = False
         self.progress_history.append(s_robot)
         if len(self.progress_history) <= self.stall_steps:
             return False
@@ -164,65 +152,90 @@ class LocalPlanner:
             return False
         # Block the local path just ahead of the robot (never the goal itself) and start a new
         # observation window.
-        s, _, _ = polyline_project(self.path, pos)
-        centre, _ = polyline_point(self.path, s + self.robot_radius + 0.2)
-        if np.hypot(*(centre - self.goal.translation)) < self.robot_radius + self.lookahead:
-            self.progress_history = [s_robot]
-            return False
-        self.virtual.append((centre, self.step_count + self.memory_steps))
+        s, _ = self.path.project(pos)
+        centre, _ = self.path.point_at(s + self.robot_radius + 0.2)
         self.progress_history = [s_robot]
+        if np.hypot(*(centre - self.goal.translation)) < self.robot_radius + self.lookahead:
+            return False
         self.n_stalls += 1
-        logger.info("stall detected at s=%.2f m; blocking (%.2f, %.2f) and replanning", s_robot, *centre)
+        # Stalled again where a block already stands: the way ahead is closed, back out.
+        self._stuck = any(np.hypot(*(c - centre)) < self.robot_radius for c, _ in self.virtual)
+        if not self._stuck:
+            self.virtual.append((centre, self.step_count + self.memory_steps))
+        logger.info("stall at s=%.2f m; blocking (%.2f, %.2f)%s", s_robot, *centre, ", backing out" * self._stuck)
         return True
+
+    def _start_backtrack(self) -> bool:
+        """Follow the driven trajectory backwards for ``backtrack_distance`` metres."""
+        if len(self.history) < 2:
+            return False
+        H = np.asarray(self.history[::-1])
+        steps = np.hypot(*np.diff(H[:, :2], axis=0).T)
+        k = int(np.searchsorted(np.cumsum(steps), self.backtrack_distance)) + 2
+        H = H[:k]
+        if len(H) < 2 or np.sum(steps[: k - 1]) < 0.2:
+            return False
+        self.backtrack = (Polyline(H[:, :2]), H[:, 2])
+        self.n_backtracks += 1
+        self.progress_history = []
+        return True
+
+    def _backtrack_reference(self, pos: np.ndarray) -> Pose2D | None:
+        path, yaws = self.backtrack
+        s, _ = path.project(pos)
+        if path.length - s < 0.1:
+            self.backtrack = None
+            self.history = []
+            return None
+        target = min(s + self.lookahead, path.length)
+        point, _ = path.point_at(target)
+        return Pose2D(point[0], point[1], yaws[min(path.segment_at(target) + 1, len(yaws) - 1)])
 
     def _virtual_points(self) -> np.ndarray:
         ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
         ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        pts = [c + rr * ring for c, _ in self.virtual for rr in np.linspace(0.0, self.robot_radius, 4)]
+        pts = [c + rr * ring for c, _ in self.virtual for rr in np.linspace(0.0, self.block_radius, 3)]
         return np.vstack(pts)
 
-    def _path_valid(self, pos: np.ndarray, local_goal: np.ndarray, obstacles: np.ndarray) -> bool:
+    def _valid_path_position(self, pos: np.ndarray, local_goal: np.ndarray, obstacles: np.ndarray) -> float | None:
+        """The robot's arc length on the current local path if that path is still usable, else None."""
         if self.path is None:
-            return False
-        s, dev, _ = polyline_project(self.path, pos)
-        remaining = self.path[-1] - local_goal
-        if dev > self.max_deviation or np.hypot(*remaining) > 0.5 * self.horizon:
-            return False
-        ahead = self._trim(self.path, s)
+            return None
+        s, dev = self.path.project(pos)
+        if dev > self.max_deviation or np.hypot(*(self.path.points[-1] - local_goal)) > 0.5 * self.horizon:
+            return None
+        ends_at_goal = np.hypot(*(self.path.points[-1] - self.goal.translation)) < 1e-6
+        if not ends_at_goal and self.path.length - s < self.lookahead:
+            return None  # running out of path short of the goal: extend it
         # One grid cell of hysteresis: JPS plans on cells inflated by the full radius, so a path
         # it returns can pass slightly closer than that to a point between cell centres.
-        return not points_near_polyline(obstacles, ahead, self.inflation - self.resolution)
+        if self.path.after(s).near(obstacles, self.inflation - self.resolution):
+            return None
+        return s
 
-    @staticmethod
-    def _trim(path: np.ndarray, s: float) -> np.ndarray:
-        """The part of ``path`` beyond arc length ``s``."""
-        seg = np.hypot(*np.diff(path, axis=0).T)
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        k = int(np.searchsorted(cum, s, side="right"))
-        start, _ = polyline_point(path, s)
-        return np.vstack([start, path[k:]]) if k < len(path) else np.vstack([start, path[-1]])
+    def _straight(self, pos, s_goal, local_goal) -> Polyline:
+        end = self.goal.translation if s_goal >= self.global_path.length else local_goal
+        return Polyline(np.vstack([pos, end]))
 
-    def _replan(self, pos, s_robot, s_goal, local_goal, obstacles) -> np.ndarray:
+    def _replan(self, pos, s_goal, local_goal, obstacles) -> Polyline | None:
+        """The straight line to the local goal if it is clear, else a JPS path, else None."""
         self.n_replans += 1
-        straight = np.vstack([pos, local_goal])
-        if s_goal >= self.total_length:
-            straight = np.vstack([pos, self.goal.translation])
-        if not points_near_polyline(obstacles, straight, self.inflation):
+        straight = self._straight(pos, s_goal, local_goal)
+        if not straight.near(obstacles, self.inflation):
             return straight
         near = obstacles[np.hypot(*(obstacles - pos).T) < self.sensor_range + 1.0]
         grid = OccupancyGrid.from_points(near, pos, self.sensor_range, self.resolution, self.inflation)
-        path = plan(grid, pos, straight[-1])
-        if path is None or polyline_length(path) < 0.25 * self.lookahead:
-            # No way found (or only to a cell next to the robot): head for the local goal and
-            # let the certified controller keep the robot safe while the scan changes.
-            logger.debug("JPS found no useful local path; following the straight line")
-            return straight
-        return np.asarray(path, dtype=float)
+        path = plan(grid, pos, straight.points[-1])
+        if path is None or len(path) < 2:
+            logger.debug("JPS found no local path")
+            return None
+        path = Polyline(path)
+        # Only a cell next to the robot is reachable: no way out from here.
+        return path if path.length >= 0.25 * self.lookahead else None
 
-    def _reference(self, pos: np.ndarray) -> Pose2D:
+    def _reference(self, pos: np.ndarray, s_path: float) -> Pose2D:
         goal = self.goal
         if np.hypot(*(goal.translation - pos)) <= self.lookahead:
             return goal
-        s, _, _ = polyline_project(self.path, pos)
-        point, heading = polyline_point(self.path, s + self.lookahead)
+        point, heading = self.path.point_at(s_path + self.lookahead)
         return Pose2D(point[0], point[1], heading)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .local_planner import polyline_project
+from .polyline import Polyline
 
 
 @dataclass
@@ -51,7 +51,7 @@ class EpisodeRecorder:
         self.positions.append(p)
         path = info.get("local_path")
         if path is not None and len(path) >= 2:
-            self.path_distances.append(polyline_project(np.asarray(path), p)[1])
+            self.path_distances.append(Polyline(path).project(p)[1])
         self.map_times.append(info["timings"]["free_region"])
         self.clearances.append(info["clearance"])
         if solve_time is not None:

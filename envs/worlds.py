@@ -87,6 +87,27 @@ def _sample_linear_density(rng: np.random.Generator, n: int, length: float, d0: 
     return (-d0 + np.sqrt(d0 * d0 - 4 * a * c)) / (2 * a)
 
 
+def check_forest_options(length, width, density, tree_radius, min_gap, **_) -> None:
+    """Raise :class:`~sos_safety.ConfigError` naming the first invalid forest option."""
+    try:
+        L, W = float(length), float(width)
+        d0, d1 = (float(v) for v in density)
+        r0, r1 = (float(v) for v in tree_radius)
+        gap = float(min_gap)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"forest options must be numbers (density and tree_radius pairs): {exc}") from exc
+    if not (math.isfinite(L) and math.isfinite(W) and L >= 6 and W >= 2):
+        raise ConfigError(f"forest length and width must be at least 6 m and 2 m, got {length!r}, {width!r}")
+    if not (d0 >= 0 and d1 >= 0 and math.isfinite(d0 + d1)):
+        raise ConfigError(f"density must be two finite numbers >= 0 (trees per m^2), got {density!r}")
+    if not (0 < r0 <= r1 and math.isfinite(r1)):
+        raise ConfigError(f"tree_radius must be (min, max) with 0 < min <= max, got {tree_radius!r}")
+    if not (math.isfinite(gap) and gap > 0):
+        raise ConfigError(f"min_gap must be a positive number, got {min_gap!r}")
+    if 2 * (r1 + gap) >= W:
+        raise ConfigError(f"tree_radius and min_gap leave no room across a {W} m wide forest")
+
+
 def forest_world(
     rng: np.random.Generator,
     robot: Shape,
@@ -112,17 +133,10 @@ def forest_world(
     Start ``(1, width / 2)`` and goal ``(length - 1, width / 2)`` face +x; the global path is the
     straight line between them.
     """
+    check_forest_options(length, width, density, tree_radius, min_gap)
     L, W = float(length), float(width)
     d0, d1 = (float(v) for v in density)
     r0, r1 = (float(v) for v in tree_radius)
-    if not (math.isfinite(L) and math.isfinite(W) and L >= 6 and W >= 2):
-        raise ConfigError(f"forest length and width must be at least 6 m and 2 m, got {length!r}, {width!r}")
-    if not (d0 >= 0 and d1 >= 0 and math.isfinite(d0 + d1)):
-        raise ConfigError(f"density must be two finite numbers >= 0 (trees per m^2), got {density!r}")
-    if not (0 < r0 <= r1 and math.isfinite(r1)):
-        raise ConfigError(f"tree_radius must be (min, max) with 0 < min <= max, got {tree_radius!r}")
-    if not (math.isfinite(min_gap) and min_gap > 0):
-        raise ConfigError(f"min_gap must be a positive number, got {min_gap!r}")
     start, goal = Pose2D(1.0, W / 2, 0.0), Pose2D(L - 1.0, W / 2, 0.0)
     t = WALL_THICKNESS
     walls = np.array(

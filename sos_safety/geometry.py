@@ -530,5 +530,13 @@ class Polytope:
         R, p = pose.rotation, pose.translation
         return Polytope(self.A @ R, self.b - self.A @ p)
 
+    def __eq__(self, other: object) -> bool:
+        """Same normalized faces in the same order (exact comparison)."""
+        if not isinstance(other, Polytope):
+            return NotImplemented
+        return bool(np.array_equal(self.A, other.A) and np.array_equal(self.b, other.b))
+
+    __hash__ = None
+
     def __repr__(self) -> str:
         return f"Polytope(n_faces={self.n_faces})"

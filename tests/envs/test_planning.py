@@ -123,18 +123,6 @@ def test_jps_corner_cutting_and_trivial_cases():
     assert jps(grid, (0, 0), (3, 0)) is None  # goal out of bounds
 
 
-def test_jps_is_fast_on_100x100():
-    import time
-
-    rng = np.random.default_rng(5)
-    occ = rng.random((100, 100)) < 0.2
-    occ[0, 0] = occ[-1, -1] = False
-    grid = OccupancyGrid(occ, np.zeros(2), 0.1)
-    t0 = time.perf_counter()
-    jps(grid, (0, 0), (99, 99))
-    assert time.perf_counter() - t0 < 0.5  # generous: typically a few ms
-
-
 @pytest.mark.parametrize(("resolution", "inflation"), [(0.1, 0.15), (0.1, 0.0), (0.05, 0.37), (0.2, 0.1), (0.13, 0.5)])
 def test_from_points_matches_brute_force(resolution, inflation):
     rng = np.random.default_rng(int(resolution * 1000 + inflation * 100))

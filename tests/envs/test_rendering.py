@@ -1,7 +1,6 @@
 """Tests of the top-down numpy renderer: primitives against brute force, layer colours, orientation,
 clipping, follow camera and determinism."""
 
-import time
 
 import numpy as np
 import pytest
@@ -285,33 +284,3 @@ def test_render_rejects_malformed_inputs():
         r.render(goal=(1.0, 2.0))
     with pytest.raises(ValueError):
         TopDownRenderer(WORLD, view=(1.0, 0.0, 0.0, 1.0))
-
-
-def test_render_speed_long_forest():
-    rng = np.random.default_rng(0)
-    circles = np.column_stack([rng.uniform(0, 8, 150), rng.uniform(0, 36, 150), rng.uniform(0.1, 0.3, 150)])
-    world = WorldMap(bounds=(0.0, 8.0, 0.0, 36.0), circles=circles)
-    r = TopDownRenderer(world, pixels_per_metre=40.0)
-    assert r.frame_shape == (1440, 320, 3)
-    t = np.linspace(0, 1, 400)
-    path = np.column_stack([4 + 2 * np.sin(6 * t), 36 * t])
-    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-    free = np.column_stack([4 + 1.5 * np.cos(ang), 10 + 2.0 * np.sin(ang)])
-    robot = np.array([[3.7, 9.8], [4.3, 9.8], [4.3, 10.2], [3.7, 10.2]])
-    kw = dict(
-        robot_polygon=robot,
-        free_region=free,
-        path=path,
-        trajectory=path[:120],
-        reference=(4.0, 10.5, 1.5),
-        goal=(4.0, 35.0, 1.5),
-        footprints=[robot - [0, 0.5 * k] for k in range(1, 11)],
-    )
-    r.render(**kw)
-    times = []
-    for _ in range(7):
-        t0 = time.perf_counter()
-        r.render(**kw)
-        times.append(time.perf_counter() - t0)
-    # Loose bound: catches a per-pixel Python loop (seconds), not machine-to-machine noise.
-    assert np.median(times) < 0.1

@@ -1,0 +1,66 @@
+"""Polylines in the plane, with their segment data computed once."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sos_safety import GeometryError
+
+
+class Polyline:
+    """A path through ``points`` ``(K, 2)``, ``K >= 2``, parametrized by arc length ``s``."""
+
+    __slots__ = ("points", "_a", "_ab", "_L2", "_seg", "_cum")
+
+    def __init__(self, points: np.ndarray):
+        P = np.asarray(points, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2 or not np.all(np.isfinite(P)):
+            raise GeometryError(f"a polyline needs finite points of shape (K >= 2, 2), got {P.shape}")
+        self.points = P
+        self._a = P[:-1]
+        self._ab = P[1:] - P[:-1]
+        self._L2 = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
+        self._seg = np.sqrt(self._L2)
+        self._cum = np.concatenate([[0.0], np.cumsum(self._seg)])
+
+    @property
+    def length(self) -> float:
+        return float(self._cum[-1])
+
+    def project(self, point: np.ndarray) -> tuple[float, float]:
+        """``(s, distance)`` of the point of the polyline nearest to ``point``."""
+        t = np.clip(np.einsum("ij,ij->i", point - self._a, self._ab) / self._L2, 0.0, 1.0)
+        d = np.hypot(*(self._a + t[:, None] * self._ab - point).T)
+        k = int(np.argmin(d))
+        return float(self._cum[k] + t[k] * self._seg[k]), float(d[k])
+
+    def segment_at(self, s: float) -> int:
+        """Index of the segment that holds arc length ``s`` (clamped)."""
+        return min(max(int(np.searchsorted(self._cum, s, side="right")) - 1, 0), len(self._seg) - 1)
+
+    def point_at(self, s: float) -> tuple[np.ndarray, float]:
+        """Point at arc length ``s`` (clamped to the ends) and the heading of its segment."""
+        s = min(max(float(s), 0.0), self.length)
+        k = self.segment_at(s)
+        while self._seg[k] < 1e-9 and k > 0:  # a repeated point has no heading
+            k -= 1
+        d = self._ab[k]
+        return self._a[k] + (s - self._cum[k]) / self._seg[k] * d, math.atan2(d[1], d[0])
+
+    def after(self, s: float) -> Polyline:
+        """The part of the polyline beyond arc length ``s``."""
+        start, _ = self.point_at(s)
+        k = int(np.searchsorted(self._cum, s, side="right"))
+        rest = self.points[k:] if k < len(self.points) else self.points[-1:]
+        return Polyline(np.vstack([start, rest]))
+
+    def near(self, points: np.ndarray, radius: float) -> bool:
+        """Some point lies within ``radius`` of the polyline."""
+        if len(points) == 0:
+            return False
+        rel = points[:, None, :] - self._a[None, :, :]
+        t = np.clip(np.einsum("nkj,kj->nk", rel, self._ab) / self._L2, 0.0, 1.0)
+        d = rel - t[..., None] * self._ab[None]
+        return bool(np.any(np.einsum("nkj,nkj->nk", d, d) < radius * radius))

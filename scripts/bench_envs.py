@@ -1,0 +1,152 @@
+"""Benchmark the environments: free-region extraction per scan and env steps per second.
+
+    python scripts/bench_envs.py --scans 500 --steps 3000
+
+Prints Markdown tables and writes them to ``<out>/bench_envs.md``. All rows come from one run,
+so they are comparable with each other; machines are shared and noisy, compare runs with care.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import envs  # noqa: F401
+from agents import SOSTrackerAgent
+from sos_safety import Pose2D
+
+
+def _free_poses(env, rng, n):
+    u = env.unwrapped
+    x0, x1, y0, y1 = u.world.map.bounds
+    poses = []
+    while len(poses) < n:
+        pose = Pose2D(rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-np.pi, np.pi))
+        outline = pose.transform(u._footprint)
+        if u.world.map.distance(np.vstack([outline, pose.translation])).min() > 0.05:
+            poses.append(pose)
+    return poses
+
+
+def bench_free_region(env_id: str, n_scans: int, seed: int, **kwargs) -> dict:
+    """Time ``FreeRegionExtractor.extract`` on lidar scans from random free poses of one world."""
+    env = gym.make(env_id, **kwargs)
+    try:
+        env.reset(seed=seed)
+        u = env.unwrapped
+        rng = np.random.default_rng(seed)
+        scans = [(u._lidar.scan(p), rng.uniform(-2, 2, 2)) for p in _free_poses(env, rng, n_scans)]
+        u._extractor.extract(scans[0][0].points, scans[0][1], scans[0][0].hit_ranges)  # warm up
+        times, faces, ok = [], [], 0
+        for scan, target in tqdm(scans, desc=f"free region {env_id}", leave=False):
+            t0 = time.perf_counter()
+            result = u._extractor.extract(scan.points, target, scan.hit_ranges)
+            times.append(time.perf_counter() - t0)
+            faces.append(result.region.n_faces)
+            ok += result.status == "ok"
+        t = 1e3 * np.asarray(times)
+        hits = np.array([len(s.points) for s, _ in scans])
+        return {
+            "world": env_id,
+            "scans": len(scans),
+            "hits per scan": f"{hits.mean():.0f} (max {hits.max()})",
+            "faces": f"{np.mean(faces):.1f}",
+            "median ms": f"{np.median(t):.3f}",
+            "p90 ms": f"{np.percentile(t, 90):.3f}",
+            "p99 ms": f"{np.percentile(t, 99):.3f}",
+            "status ok": f"{ok}/{len(scans)}",
+        }
+    finally:
+        env.close()
+
+
+def bench_steps(env_id: str, n_steps: int, seed: int, controller: bool, **kwargs) -> dict:
+    """Env steps per second, with the SOS tracker choosing actions or with a scripted forward drive."""
+    env = gym.make(env_id, **kwargs)
+    try:
+        obs, info = env.reset(seed=seed)
+        agent = SOSTrackerAgent.for_env(env) if controller else None
+        stages = {k: 0.0 for k in info["timings"]}
+        solve = 0.0
+        t0 = time.perf_counter()
+        for _ in tqdm(range(n_steps), desc=f"steps {env_id}", leave=False):
+            if agent is not None:
+                action, sol = agent.predict(obs, info)
+                solve += sol.solve_time
+            else:  # drive forward, stop short of obstacles: the env's own cost, no controller
+                action = np.array([0.4, 0.0, 0.1]) if info["clearance"] > 0.15 else np.array([0.0, 0.0, 0.5])
+            obs, _, term, trunc, info = env.step(action)
+            for k, v in info["timings"].items():
+                stages[k] += v
+            if term or trunc:
+                obs, info = env.reset(seed=seed)
+        wall = time.perf_counter() - t0
+        row = {
+            "world": env_id,
+            "actions": "SOS tracker" if controller else "scripted (no controller)",
+            "steps/s": f"{n_steps / wall:.0f}",
+            "ms/step": f"{1e3 * wall / n_steps:.3f}",
+        }
+        row.update({f"{k} ms": f"{1e3 * v / n_steps:.3f}" for k, v in stages.items()})
+        row["controller ms"] = f"{1e3 * solve / n_steps:.3f}" if controller else "-"
+        return row
+    finally:
+        env.close()
+
+
+def _table(rows: list[dict]) -> str:
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scans", type=int, default=500)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="results")
+    args = parser.parse_args(argv)
+
+    region_rows = [
+        bench_free_region("SOSNav/Forest-v0", args.scans, args.seed),
+        # A corridor: nearly every one of the 360 beams returns a point.
+        bench_free_region("SOSNav/LTurn-v0", args.scans, args.seed),
+    ]
+    step_rows = [
+        bench_steps("SOSNav/Forest-v0", args.steps, args.seed, controller=False),
+        bench_steps("SOSNav/Forest-v0", args.steps, args.seed, controller=True),
+        bench_steps("SOSNav/LTurn-v0", args.steps, args.seed, controller=False),
+    ]
+    machine = f"{platform.processor() or platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
+    report = "\n".join([
+        "# Environment benchmarks",
+        "",
+        f"Machine: {machine}. Command: `python scripts/bench_envs.py --scans {args.scans} --steps {args.steps}`.",
+        "",
+        "## Free-region extraction (360-beam scans, random free poses)",
+        "",
+        _table(region_rows),
+        "",
+        "## Environment step throughput (lidar + local planning + free region + collision query)",
+        "",
+        _table(step_rows),
+        "",
+    ])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_envs.md").write_text(report)
+    print(report)
+    print(f"report: {out / 'bench_envs.md'}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
