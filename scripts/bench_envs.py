@@ -9,6 +9,7 @@ so they are comparable with each other; machines are shared and noisy, compare r
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from pathlib import Path
@@ -125,21 +126,24 @@ def main(argv: list[str] | None = None) -> str:
         bench_steps("SOSNav/Forest-v0", args.steps, args.seed, controller=True),
         bench_steps("SOSNav/LTurn-v0", args.steps, args.seed, controller=False),
     ]
-    machine = f"{platform.processor() or platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
-    report = "\n".join([
-        "# Environment benchmarks",
-        "",
-        f"Machine: {machine}. Command: `python scripts/bench_envs.py --scans {args.scans} --steps {args.steps}`.",
-        "",
-        "## Free-region extraction (360-beam scans, random free poses)",
-        "",
-        _table(region_rows),
-        "",
-        "## Environment step throughput (lidar + local planning + free region + collision query)",
-        "",
-        _table(step_rows),
-        "",
-    ])
+    cpu = platform.processor() or platform.machine()
+    machine = f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    report = "\n".join(
+        [
+            "# Environment benchmarks",
+            "",
+            f"Machine: {machine}. Command: `python scripts/bench_envs.py --scans {args.scans} --steps {args.steps}`.",
+            "",
+            "## Free-region extraction (360-beam scans, random free poses)",
+            "",
+            _table(region_rows),
+            "",
+            "## Environment step throughput (lidar + local planning + free region + collision query)",
+            "",
+            _table(step_rows),
+            "",
+        ]
+    )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_envs.md").write_text(report)

@@ -39,8 +39,7 @@ PAPER_TABLE_I = {  # ms: min, max, avg (L-turn, the paper's laptop)
 
 def naive_solve(robot, config, scenario) -> float:
     """Build and solve the paper's relaxation from nothing; returns its optimal value."""
-    program = MomentProgram(robot, config, scenario.region.n_faces, order=3,
-                            reduce_radical=False, localize=False)
+    program = MomentProgram(robot, config, scenario.region.n_faces, order=3, reduce_radical=False, localize=False)
     return program.solve(scenario.reference, scenario.region).bound
 
 
@@ -53,13 +52,20 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"numpy {np.__version__}, clarabel {clarabel.__version__}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"numpy {np.__version__}, clarabel {clarabel.__version__}"
+    )
 
 
 def stats(ms: np.ndarray) -> dict[str, float]:
-    return {"min": ms.min(), "max": ms.max(), "avg": ms.mean(), "median": float(np.median(ms)),
-            "p99": float(np.percentile(ms, 99))}
+    return {
+        "min": ms.min(),
+        "max": ms.max(),
+        "avg": ms.mean(),
+        "median": float(np.median(ms)),
+        "p99": float(np.percentile(ms, 99)),
+    }
 
 
 def run(n: int, seed: int) -> tuple[list[dict], str]:
@@ -87,13 +93,18 @@ def run(n: int, seed: int) -> tuple[list[dict], str]:
             tight.append(abs(a.cost - bound) <= tol)
         d, m, nv = (stats(1e3 * np.array(t)) for t in (t_def, t_mom, t_naive))
         gap = np.array(gap_naive)
-        rows.append({
-            "shape": name, "default": d, "moment": m, "naive": nv,
-            "speedup": nv["median"] / d["median"],
-            "moment_agree": float(np.mean(agree_mom)),
-            "naive_tight": float(np.mean(tight)),
-            "naive_gap_max": float(gap.max()),
-        })
+        rows.append(
+            {
+                "shape": name,
+                "default": d,
+                "moment": m,
+                "naive": nv,
+                "speedup": nv["median"] / d["median"],
+                "moment_agree": float(np.mean(agree_mom)),
+                "naive_tight": float(np.mean(tight)),
+                "naive_gap_max": float(gap.max()),
+            }
+        )
     return rows, machine()
 
 

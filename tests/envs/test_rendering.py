@@ -1,7 +1,6 @@
 """Tests of the top-down numpy renderer: primitives against brute force, layer colours, orientation,
 clipping, follow camera and determinism."""
 
-
 import numpy as np
 import pytest
 

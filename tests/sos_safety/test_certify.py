@@ -11,8 +11,13 @@ SHAPES = {**named_shapes(), "superellipse": superellipse()}
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.sampled_from(list(SHAPES)), st.integers(0, 2**31), st.floats(-0.3, 0.3),
-       st.floats(-0.3, 0.3), st.floats(-3.2, 3.2))
+@given(
+    st.sampled_from(list(SHAPES)),
+    st.integers(0, 2**31),
+    st.floats(-0.3, 0.3),
+    st.floats(-0.3, 0.3),
+    st.floats(-3.2, 3.2),
+)
 def test_certify_agrees_with_brute_force(name, seed, x, y, yaw):
     robot = SHAPES[name]
     region = random_region(robot, np.random.default_rng(seed), tight=True)

@@ -83,8 +83,7 @@ def test_moment_path_agrees_with_default_500(shape_name):
 def test_paper_relaxation_is_a_lower_bound_and_falls_back_safely():
     robot = named_shapes()["rectangle"]
     fast = SafeTwistController(robot, ControllerConfig())
-    paper = SafeTwistController(robot, ControllerConfig(method="moment", localize_branches=False,
-                                                        reduce_radical=False))
+    paper = SafeTwistController(robot, ControllerConfig(method="moment", localize_branches=False, reduce_radical=False))
     statuses = set()
     for case in scenarios(robot, 25, seed=5):
         a, b = fast.solve(case.reference, case.region), paper.solve(case.reference, case.region)
@@ -115,8 +114,14 @@ def test_safety_on_10000_random_scenarios():
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.sampled_from(list(named_shapes())), st.integers(0, 2**31), st.floats(-2, 2),
-       st.floats(-2, 2), st.floats(-3.1, 3.1), st.booleans())
+@given(
+    st.sampled_from(list(named_shapes())),
+    st.integers(0, 2**31),
+    st.floats(-2, 2),
+    st.floats(-2, 2),
+    st.floats(-3.1, 3.1),
+    st.booleans(),
+)
 def test_safety_property(name, seed, x, y, yaw, tight):
     robot = named_shapes()[name]
     region = random_region(robot, np.random.default_rng(seed), tight=tight)

@@ -19,8 +19,7 @@ def reference(H, g, G, h, r):
 def test_matches_a_conic_solver(seed, kind, m):
     rng = np.random.default_rng(seed)
     L = rng.normal(size=(2, 2))
-    H = {"pd": L @ L.T, "rank1": np.outer(L[0], L[0]), "zero": np.zeros((2, 2)),
-         "iso": np.eye(2) * rng.random()}[kind]
+    H = {"pd": L @ L.T, "rank1": np.outer(L[0], L[0]), "zero": np.zeros((2, 2)), "iso": np.eye(2) * rng.random()}[kind]
     g, G = rng.normal(size=2), rng.normal(size=(m, 2))
     h, r = rng.normal(size=m) * 0.5 + 0.3, rng.random() + 0.1
     v, f = solve_qp2(H, g, G, h, r, feas_tol=1e-9)
