@@ -81,8 +81,9 @@ def test_region_contains_footprint_and_no_obstacle(seed, name, clearance):
     # No lidar point is inside, and the region keeps the margin from every point unless the
     # robot itself is closer (then every margin shrinks to the robot's own clearance).
     slack = (region.A @ points.T - region.b[:, None]).max(axis=0)  # distance outside, >= 0
-    robot_clear = world.distance(_outline(robot)).min()
-    assert slack.min() >= min(0.03, robot_clear) - 1e-6
+    # (Clearance of the outer polygon F the extractor works with, which contains the shape.)
+    outer_clear = world.distance(_outline(Polygon(extractor.V))).min()
+    assert slack.min() >= min(0.03, outer_clear) - 1e-6
     # And the region is free: no sample of it lies in an obstacle (the scan saw what matters).
     assert world.distance(_region_samples(region, rng)).min() >= -1e-9
 

@@ -1,0 +1,44 @@
+"""The navigation and environment-benchmark scripts run end to end and write their reports."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+navigate = _load("navigate")
+bench_envs = _load("bench_envs")
+
+
+def test_navigate_writes_markdown_csv_and_figure(tmp_path):
+    rows = navigate.main(["--env", "lturn", "--robots", "rectangle,ellipse", "--out", str(tmp_path), "--name", "t"])
+    assert [r["robot"] for r in rows] == ["rectangle", "ellipse"]
+    assert all(r["success"] == 1 and r["collisions"] == 0 for r in rows)
+    with open(tmp_path / "t.csv") as f:
+        assert len(list(csv.DictReader(f))) == 2
+    assert "success 2/2" in (tmp_path / "t.md").read_text()
+    assert (tmp_path / "t.png").stat().st_size > 10_000
+
+
+def test_navigate_rejects_unknown_robots(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        navigate.main(["--robots", "square", "--out", str(tmp_path)])
+    assert "unknown robot" in capsys.readouterr().err
+
+
+def test_bench_envs_reports_both_tables(tmp_path):
+    report = bench_envs.main(["--scans", "20", "--steps", "50", "--out", str(tmp_path)])
+    assert "Free-region extraction" in report and "steps/s" in report
+    assert (tmp_path / "bench_envs.md").read_text() == report
