@@ -21,9 +21,10 @@ So the seed is the footprint swept along the segment towards the local reference
 4. Four faces of a box aligned with ``d`` around ``S`` (``box_margin`` beyond it, inside the lidar
    range) bound the region where the scan says nothing.
 
-The margin is never allowed to cut the footprint: a face is placed at ``max(n.p - m_p, h_F(n))``
-(``h_F`` the support function of ``F``), so a robot already closer than ``m_p`` to an obstacle
-point keeps a region it may stay in or leave, but it cannot move towards that point. The result
+The margin is never allowed to cut the footprint: when the robot is closer than ``m_p`` to some
+point, every ``m_p`` is capped at its clearance ``d_min`` (of the shape itself, which lies up to
+``delta_F`` inside ``F``), so the robot keeps a region it may stay in or leave but its clearance
+cannot shrink below ``min(margin, d_min)`` step after step. The result
 is checked: no obstacle point lies inside, and :func:`sos_safety.certify` confirms that the
 footprint is contained; ``status`` says what happened (see :class:`FreeRegion`).
 """
@@ -38,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sos_safety import GeometryError, Polygon, Polytope, Shape, certify
+from sos_safety.certificates import support_evaluator
 
 from .robots import footprint_polygon
 
@@ -78,16 +80,16 @@ class FreeRegion:
     time: float
 
 
-def _sweep_polygon(V: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
-    """Vertices (CCW) of the Minkowski sum of the convex polygon ``V`` (CCW) and ``[0, t d]``.
+def _sweep_polygon(V: np.ndarray, E: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
+    """Vertices (CCW) of the Minkowski sum of the convex polygon ``V`` (CCW, edges ``E``) and
+    ``[0, t d]``.
 
     Edge ``k`` (from ``v_k`` to ``v_k+1``) moves by ``t d`` when its outward normal faces ``d``;
     each vertex contributes its copies at the ends of its two edges, joined by a segment along
     ``d`` where the two edges disagree.
     """
-    E = np.roll(V, -1, axis=0) - V
     faces = (E[:, 1] * d[0] - E[:, 0] * d[1]) >= 0  # outward normal (E_y, -E_x) . d >= 0
-    before = np.roll(faces, 1)  # edge k-1, which ends at v_k
+    before = np.concatenate([faces[-1:], faces[:-1]])  # edge k-1, which ends at v_k
     pts = np.stack([V + (before * t)[:, None] * d, V + (faces * t)[:, None] * d], axis=1).reshape(-1, 2)
     keep = np.stack([np.ones(len(V), dtype=bool), before != faces], axis=1).reshape(-1)
     return pts[keep]
@@ -107,14 +109,14 @@ def _sweep_interval(m: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _project_to_polygon(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points ``(N, 2)`` on the boundary of convex polygon ``V`` and their distances."""
-    E = np.roll(V, -1, axis=0) - V  # (K, 2)
+    E = np.concatenate([V[1:], V[:1]]) - V  # (K, 2)
     rel = P[:, None, :] - V[None, :, :]  # (N, K, 2)
     t = np.clip(np.einsum("nkj,kj->nk", rel, E) / np.einsum("kj,kj->k", E, E), 0.0, 1.0)
-    Q = V[None, :, :] + t[..., None] * E[None, :, :]
-    d2 = np.einsum("nkj,nkj->nk", P[:, None, :] - Q, P[:, None, :] - Q)
+    D = rel - t[..., None] * E[None, :, :]  # from the nearest point of each edge to p
+    d2 = np.einsum("nkj,nkj->nk", D, D)
     k = np.argmin(d2, axis=1)
     rows = np.arange(len(P))
-    return Q[rows, k], np.sqrt(d2[rows, k])
+    return P - D[rows, k], np.sqrt(d2[rows, k])
 
 
 class FreeRegionExtractor:
@@ -168,6 +170,15 @@ class FreeRegionExtractor:
         )
         outer = Polygon(footprint_polygon(robot, n_directions))  # F, contains the robot
         self.G, self.h, self.V = outer.normals, outer.offsets, outer.vertices
+        self._E = np.roll(self.V, -1, axis=0) - self.V
+        self._reach = float(np.hypot(self.V[:, 0], self.V[:, 1]).max()) + self.margin
+        # h_A: the support function the controller certifies with (exact for polygons and
+        # ellipses, an SOS upper bound otherwise), and delta_F = max (h_F - h_A), how far the
+        # outer polygon F pokes out of it (0 for polygons).
+        self._support = support_evaluator(robot)
+        phi = np.linspace(0.0, 2.0 * math.pi, 1440, endpoint=False)
+        dirs = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        self._delta_F = max(float(np.max((dirs @ self.V.T).max(axis=1) - self._support(dirs))), 0.0)
         if box_margin + robot.radius >= max_range:
             raise GeometryError("FreeRegionExtractor box_margin + robot radius must be below max_range")
         self._last_valid = None  # (region, world pose of its body frame) of the last valid extraction
@@ -187,6 +198,10 @@ class FreeRegionExtractor:
         """
         if limit <= 0 or len(points) == 0:
             return max(limit, 0.0)
+        # Only points within reach of the sweep grown by the margin can stop it.
+        points = points[np.einsum("ij,ij->i", points, points) <= (limit + self._reach) ** 2]
+        if len(points) == 0:
+            return float(limit)
         k = self.G @ d  # (K,)
         m = self.h[None, :] - points @ self.G.T  # h - g.p, (N, K): p - s d in F iff -s k <= m
         lo_F, hi_F = _sweep_interval(m, k)
@@ -214,7 +229,7 @@ class FreeRegionExtractor:
             ranges = np.hypot(P[:, 0], P[:, 1])
         m_p = self.margin + 0.5 * self.beam_spacing * np.asarray(ranges, dtype=float).reshape(-1)
         t = self.sweep_length(P, d, min(r, self.seed_length))
-        S = _sweep_polygon(self.V, d, t) if t > 1e-9 else self.V
+        S = _sweep_polygon(self.V, self._E, d, t) if t > 1e-9 else self.V
 
         # Bounding box aligned with d around S, its corners inside the lidar disk.
         e = np.array([-d[1], d[0]])
@@ -235,22 +250,25 @@ class FreeRegionExtractor:
             touching = dist < 1e-9  # on the seed's boundary: no usable normal, treat as overlap
             P, m_p, Q, dist = P[~touching], m_p[~touching], Q[~touching], dist[~touching]
         if len(P):
-            # A robot already closer than its margin to some point gets all margins scaled down
-            # uniformly, so that every face still separates the seed from every disk. (Clamping
-            # single faces onto the footprint instead lets the robot slide along a face that is
-            # tilted against the obstacle surface and creep closer step after step.)
-            kappa = min(1.0, float(np.min(dist / np.maximum(m_p, 1e-12))))
-            m_p = kappa * m_p
+            # A robot already closer than a margin to some point gets every margin capped at its
+            # current clearance d_min: each face still separates the seed from its disk, and the
+            # robot can never come closer than min(m_p, d_min) to any point, so its clearance
+            # cannot shrink step after step. (Resting single faces on the footprint instead lets
+            # it slide along a face tilted against the obstacle surface and creep closer.)
+            # (Measured on the shape A itself, which lies up to delta_F inside F: capping with F's
+            # clearance would let A touch a face, F poke delta_F past it, and the cap shrink again.)
+            m_p = np.minimum(m_p, dist.min() + self._delta_F)
             N = (P - Q) / dist[:, None]
             proj = np.einsum("ij,ij->i", N, P)
+            h_A = self._support(N) + _CONTAIN_PAD  # a face never comes closer to the shape
             order = np.argsort(dist - m_p)
             active = np.ones(len(P), dtype=bool)
             for i in order:
                 if not active[i]:
                     continue
                 n = N[i]
-                # Rounding only: the face never comes closer to the footprint than _CONTAIN_PAD.
-                off = max(proj[i] - m_p[i], float((self.V @ n).max()) + _CONTAIN_PAD)
+                # max(): rounding only, n.p - m_p >= h_F(n) - delta_F >= h_A(n) by the cap above.
+                off = max(proj[i] - m_p[i], h_A[i])
                 active &= P @ n - m_p < off - 1e-12  # drop every disk entirely beyond the face
                 active[i] = False
                 faces_A.append(n[None, :])

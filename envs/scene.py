@@ -11,11 +11,13 @@ analytically (about three times faster than its GJK cylinder test; a GUI shows c
 from __future__ import annotations
 
 import logging
+import os
+import sys
 
 import numpy as np
 import pybullet as p
 
-from sos_safety import Pose2D, Shape
+from sos_safety import ConfigError, Pose2D, Shape
 
 from .robots import prism_vertices
 from .world_map import WorldMap
@@ -34,6 +36,13 @@ class BulletScene:
 
     def __init__(self, gui: bool = False):
         self.gui = gui
+        if (
+            gui
+            and sys.platform.startswith("linux")
+            and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        ):
+            # PyBullet would print "cannot connect to X server" and end the whole process.
+            raise ConfigError("render_mode='human' needs a display (DISPLAY is not set); use render_mode='rgb_array'")
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         if self.client < 0:
             raise RuntimeError("could not connect to PyBullet")

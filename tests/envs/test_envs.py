@@ -24,6 +24,7 @@ SMALL_FOREST = {"length": 12.0, "width": 5.0}
 def test_check_env_passes(env_id, robot):
     env = gym.make(env_id, robot=robot)
     try:
+        # The render check would open a PyBullet GUI window for "human"; rgb_array is tested below.
         check_env(env.unwrapped, skip_render_check=True)
     finally:
         env.close()
@@ -293,6 +294,13 @@ def test_reward_terms_sum_to_the_reward_and_progress_is_path_advance():
         assert info["reward_terms"]["time"] == pytest.approx(-0.1 * env.unwrapped.control_dt)
     finally:
         env.close()
+
+
+def test_human_render_without_a_display_raises_a_clear_error(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ConfigError, match="display"):
+        gym.make("SOSNav/LTurn-v0", render_mode="human")
 
 
 def test_rgb_render_draws_the_scene():

@@ -79,7 +79,7 @@ def test_region_contains_footprint_and_no_obstacle(seed, name, clearance):
     # The footprint is inside (exact check of the true shape).
     assert certify(robot, region).contained
     # No lidar point is inside, and the region keeps the margin from every point unless the
-    # robot itself is closer (then every margin shrinks to the robot's own clearance).
+    # robot itself is closer (then every margin is capped at the robot's own clearance).
     slack = (region.A @ points.T - region.b[:, None]).max(axis=0)  # distance outside, >= 0
     # (Clearance of the outer polygon F the extractor works with, which contains the shape.)
     outer_clear = world.distance(_outline(Polygon(extractor.V))).min()
@@ -147,7 +147,7 @@ def test_sweep_polygon_is_the_minkowski_sum():
         for _ in range(50):
             a = rng.uniform(0, 2 * math.pi)
             d = np.array([math.cos(a), math.sin(a)])
-            S = _sweep_polygon(V, d, 0.7)
+            S = _sweep_polygon(V, np.roll(V, -1, axis=0) - V, d, 0.7)
             both = np.vstack([V, V + 0.7 * d])
             D = rng.normal(size=(40, 2))
             np.testing.assert_allclose((D @ S.T).max(1), (D @ both.T).max(1), atol=1e-12)
@@ -160,3 +160,32 @@ def test_bad_options_raise():
         FreeRegionExtractor(Polygon.rectangle(), max_range=0.0)
     with pytest.raises(GeometryError, match="shape"):
         FreeRegionExtractor("rectangle")
+
+
+@pytest.mark.parametrize("name", ["ellipse", "rectangle", "superellipse"])
+def test_clearance_never_ratchets_down_when_pushed_against_obstacles(name):
+    """Controller, scan and region in a loop, the reference behind a row of posts: the robot
+    slides along them but its clearance stays at the margin (or at its start clearance)."""
+    from sos_safety import ControllerConfig, SafeTwistController
+
+    robot = ROBOTS[name]
+    posts = np.array([[x, 0.45, 0.05] for x in np.arange(-4.0, 8.0, 0.12)])
+    world = WorldMap((-6, 10, -6, 6), circles=posts)
+    extractor = FreeRegionExtractor(robot, margin=0.03, beam_spacing=2 * math.pi / N_BEAMS)
+    ctrl = SafeTwistController(robot, ControllerConfig(dt=0.05, certify_sweep=True))
+    pose = Pose2D(0.0, 0.0, 0.3)
+    outline = _outline(robot)
+    start = world.distance(pose.transform(outline)).min()
+    lowest = start
+    for _ in range(400):
+        local = WorldMap(
+            (-20, 20, -20, 20), circles=np.column_stack([pose.inverse().transform(posts[:, :2]), posts[:, 2]])
+        )
+        points, ranges = _scan(local)
+        goal = Pose2D(pose.x + 1.0, 3.0, 1.2).relative_to(pose)  # beyond the posts: it presses on them
+        region = extractor.extract(points, goal.translation, ranges).region
+        sol = ctrl.solve(goal, region)
+        pose = pose.compose(sol.pose)
+        lowest = min(lowest, world.distance(pose.transform(outline)).min())
+    assert lowest >= min(0.03, start) - 2e-3  # 2 mm: the sagitta between beams at these ranges
+    assert lowest < 0.06  # it did press against the posts
