@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sos_safety import GeometryError, Polygon, Polytope, Shape, certify
+from sos_safety.certify import sampling_resolution
 from sos_safety.certificates import support_evaluator
 
 from .robots import footprint_polygon
@@ -179,6 +180,8 @@ class FreeRegionExtractor:
         phi = np.linspace(0.0, 2.0 * math.pi, 1440, endpoint=False)
         dirs = np.stack([np.cos(phi), np.sin(phi)], axis=1)
         self._delta_F = max(float(np.max((dirs @ self.V.T).max(axis=1) - self._support(dirs))), 0.0)
+        # certify() checks general shapes on boundary samples less their spacing: keep that much.
+        self._pad = sampling_resolution(robot) + _CONTAIN_PAD
         if box_margin + robot.radius >= max_range:
             raise GeometryError("FreeRegionExtractor box_margin + robot radius must be below max_range")
         self._last_valid = None  # (region, world pose of its body frame) of the last valid extraction
@@ -250,25 +253,27 @@ class FreeRegionExtractor:
             touching = dist < 1e-9  # on the seed's boundary: no usable normal, treat as overlap
             P, m_p, Q, dist = P[~touching], m_p[~touching], Q[~touching], dist[~touching]
         if len(P):
-            # A robot already closer than a margin to some point gets every margin capped at its
-            # current clearance d_min: each face still separates the seed from its disk, and the
-            # robot can never come closer than min(m_p, d_min) to any point, so its clearance
-            # cannot shrink step after step. (Resting single faces on the footprint instead lets
-            # it slide along a face tilted against the obstacle surface and creep closer.)
-            # (Measured on the shape A itself, which lies up to delta_F inside F: capping with F's
-            # clearance would let A touch a face, F poke delta_F past it, and the cap shrink again.)
-            m_p = np.minimum(m_p, dist.min() + self._delta_F)
             N = (P - Q) / dist[:, None]
             proj = np.einsum("ij,ij->i", N, P)
-            h_A = self._support(N) + _CONTAIN_PAD  # a face never comes closer to the shape
+            h_A = self._support(N) + self._pad  # a face never comes closer to the shape
+            # A robot already closer than its margin to some points: the disks of the points whose
+            # face would cut the shape get their margin capped at the robot's current clearance
+            # c (of the shape itself, which lies up to delta_F inside F). No face then rests
+            # on the robot at a tilt, which would let it slide along and creep closer step after
+            # step: its clearance cannot shrink below min(margin, c). Points farther away keep
+            # their full margin (the protection against what the scan misses between beams).
+            cut = proj - m_p < h_A
+            if np.any(cut):
+                near = np.einsum("ij,ij->i", P, P) <= (self._reach + m_p.max()) ** 2
+                c = _project_to_polygon(P[near], self.V)[1].min() + self._delta_F if np.any(near) else np.inf
+                m_p = np.where(cut, np.minimum(m_p, c), m_p)
             order = np.argsort(dist - m_p)
             active = np.ones(len(P), dtype=bool)
             for i in order:
                 if not active[i]:
                     continue
                 n = N[i]
-                # max(): rounding only, n.p - m_p >= h_F(n) - delta_F >= h_A(n) by the cap above.
-                off = max(proj[i] - m_p[i], h_A[i])
+                off = max(proj[i] - m_p[i], h_A[i])  # the shape always stays inside
                 active &= P @ n - m_p < off - 1e-12  # drop every disk entirely beyond the face
                 active[i] = False
                 faces_A.append(n[None, :])

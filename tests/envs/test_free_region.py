@@ -83,7 +83,8 @@ def test_region_contains_footprint_and_no_obstacle(seed, name, clearance):
     slack = (region.A @ points.T - region.b[:, None]).max(axis=0)  # distance outside, >= 0
     # (Clearance of the outer polygon F the extractor works with, which contains the shape.)
     outer_clear = world.distance(_outline(Polygon(extractor.V))).min()
-    assert slack.min() >= min(0.03, outer_clear) - 1e-6
+    # (General shapes are certified on boundary samples: faces keep that spacing, extractor._pad.)
+    assert slack.min() >= min(0.03, outer_clear) - extractor._pad - 1e-5  # outline sampled at 1 mm
     # And the region is free: no sample of it lies in an obstacle (the scan saw what matters).
     assert world.distance(_region_samples(region, rng)).min() >= -1e-9
 
