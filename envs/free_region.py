@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sos_safety import GeometryError, Polygon, Polytope, Shape, certify
-from sos_safety.certify import sampling_resolution
 from sos_safety.certificates import support_evaluator
+from sos_safety.certify import sampling_resolution
 
 from .robots import footprint_polygon
 
