@@ -317,10 +317,9 @@ class PlanarNavEnv(gym.Env):
             "reward_terms": terms,
             "timings": StageTimings(lidar=t1 - t0, planning=t2 - t1, free_region=t3 - t2, collision=t_collision),
             "is_success": self._goal_reached(),
+            "replanned": bool(self.uses_planner and local.replanned),
+            "stalled": bool(self.uses_planner and local.stalled),
         }
-        if self.uses_planner:
-            info["replanned"] = local.replanned
-            info["stalled"] = local.stalled
         return obs, info
 
     def _render_rgb(self) -> np.ndarray:

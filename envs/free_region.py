@@ -22,10 +22,11 @@ So the seed is the footprint swept along the segment towards the local reference
    range) bound the region where the scan says nothing.
 
 The margin is never allowed to cut the footprint: when the robot is closer than ``m_p`` to some
-point, every ``m_p`` is capped at its clearance ``d_min`` (of the shape itself, which lies up to
-``delta_F`` inside ``F``), so the robot keeps a region it may stay in or leave but its clearance
-cannot shrink below ``min(margin, d_min)`` step after step. The result
-is checked: no obstacle point lies inside, and :func:`sos_safety.certify` confirms that the
+points, the disks whose face would cut the shape have their ``m_p`` capped at the robot's
+clearance ``d_min`` (of the shape itself, which lies up to ``delta_F`` inside ``F``), so the
+robot keeps a region it may stay in or leave, but its clearance cannot shrink below
+``min(margin, d_min)`` step after step; every other disk keeps its full margin. The result is
+checked: no obstacle point lies inside, and :func:`sos_safety.certify` confirms that the
 footprint is contained; ``status`` says what happened (see :class:`FreeRegion`).
 """
 

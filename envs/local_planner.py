@@ -177,15 +177,20 @@ class LocalPlanner:
             return False
         self.backtrack = (Polyline(H[:, :2]), H[:, 2])
         self.n_backtracks += 1
-        self.progress_history = []
+        self.progress_history = []  # now the arc length along the backtrack path
         return True
 
     def _backtrack_reference(self, pos: np.ndarray) -> Pose2D | None:
+        """The reference while backing out, or None once done (or stuck: then plan afresh)."""
         path, yaws = self.backtrack
         s, _ = path.project(pos)
-        if path.length - s < 0.1:
+        self.progress_history.append(s)
+        window = self.progress_history[-1 - self.stall_steps :]
+        stuck = len(window) > self.stall_steps and window[-1] - window[0] < self.stall_distance
+        if path.length - s < 0.1 or stuck:
             self.backtrack = None
             self.history = []
+            self.progress_history = []
             return None
         target = min(s + self.lookahead, path.length)
         point, _ = path.point_at(target)
