@@ -202,8 +202,13 @@ class FreeRegionExtractor:
         """
         if limit <= 0 or len(points) == 0:
             return max(limit, 0.0)
-        # Only points within reach of the sweep grown by the margin can stop it.
-        points = points[np.einsum("ij,ij->i", points, points) <= (limit + self._reach) ** 2]
+        # Only points in the corridor that F grown by the margin sweeps through can stop it.
+        e = np.array([-d[1], d[0]])
+        along, side = points @ d, points @ e
+        width = self.V @ e
+        corridor = (side <= width.max() + self.margin) & (side >= width.min() - self.margin)
+        corridor &= (along >= -self._reach) & (along <= limit + self._reach)
+        points = points[corridor]
         if len(points) == 0:
             return float(limit)
         k = self.G @ d  # (K,)
@@ -268,17 +273,18 @@ class FreeRegionExtractor:
                 near = np.einsum("ij,ij->i", P, P) <= (self._reach + m_p.max()) ** 2
                 c = _project_to_polygon(P[near], self.V)[1].min() + self._delta_F if np.any(near) else np.inf
                 m_p = np.where(cut, np.minimum(m_p, c), m_p)
-            order = np.argsort(dist - m_p)
-            active = np.ones(len(P), dtype=bool)
-            for i in order:
-                if not active[i]:
-                    continue
+            remaining = np.argsort(dist - m_p)  # disks closest to the seed first
+            normals, offsets = [], []
+            while remaining.size:
+                i = remaining[0]
                 n = N[i]
                 off = max(proj[i] - m_p[i], h_A[i])  # the shape always stays inside
-                active &= P @ n - m_p < off - 1e-12  # drop every disk entirely beyond the face
-                active[i] = False
-                faces_A.append(n[None, :])
-                faces_b.append(np.array([off]))
+                normals.append(n)
+                offsets.append(off)
+                rest = remaining[1:]
+                remaining = rest[P[rest] @ n - m_p[rest] < off - 1e-12]  # drop disks beyond the face
+            faces_A.append(np.array(normals))
+            faces_b.append(np.array(offsets))
         A = np.vstack(faces_A)
         b = np.concatenate(faces_b)
         return Polytope(A, b), t, int(inside_box.sum())

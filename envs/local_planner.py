@@ -214,7 +214,7 @@ class LocalPlanner:
             return None  # running out of path short of the goal: extend it
         # One grid cell of hysteresis: JPS plans on cells inflated by the full radius, so a path
         # it returns can pass slightly closer than that to a point between cell centres.
-        if self.path.after(s).near(obstacles, self.inflation - self.resolution):
+        if self.path.near(obstacles, self.inflation - self.resolution, s_from=s):
             return None
         return s
 

@@ -49,18 +49,15 @@ class Polyline:
         d = self._ab[k]
         return self._a[k] + (s - self._cum[k]) / self._seg[k] * d, math.atan2(d[1], d[0])
 
-    def after(self, s: float) -> Polyline:
-        """The part of the polyline beyond arc length ``s``."""
-        start, _ = self.point_at(s)
-        k = int(np.searchsorted(self._cum, s, side="right"))
-        rest = self.points[k:] if k < len(self.points) else self.points[-1:]
-        return Polyline(np.vstack([start, rest]))
-
-    def near(self, points: np.ndarray, radius: float) -> bool:
-        """Some point lies within ``radius`` of the polyline."""
+    def near(self, points: np.ndarray, radius: float, s_from: float = 0.0) -> bool:
+        """Some point lies within ``radius`` of the part of the polyline beyond arc length ``s_from``."""
         if len(points) == 0:
             return False
-        rel = points[:, None, :] - self._a[None, :, :]
-        t = np.clip(np.einsum("nkj,kj->nk", rel, self._ab) / self._L2, 0.0, 1.0)
-        d = rel - t[..., None] * self._ab[None]
+        k = self.segment_at(s_from)
+        a, ab, L2 = self._a[k:], self._ab[k:], self._L2[k:]
+        t_min = np.zeros(len(a))
+        t_min[0] = min(max((s_from - self._cum[k]) / self._seg[k], 0.0), 1.0)
+        rel = points[:, None, :] - a[None, :, :]
+        t = np.clip(np.einsum("nkj,kj->nk", rel, ab) / L2, t_min, 1.0)
+        d = rel - t[..., None] * ab[None]
         return bool(np.any(np.einsum("nkj,nkj->nk", d, d) < radius * radius))

@@ -124,10 +124,7 @@ class ScrewBranches:
         H = np.stack([p.H for p in probs])
         g = np.stack([p.g for p in probs])
         v, f = solve_qp2_batch(H, g, G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK)
-        return [
-            BranchResult(p.w, v[k] if np.isfinite(f[k]) else None, float(f[k] + p.c))
-            for k, p in enumerate(probs)
-        ]
+        return [BranchResult(p.w, v[k] if np.isfinite(f[k]) else None, float(f[k] + p.c)) for k, p in enumerate(probs)]
 
     @staticmethod
     def max_scale(G: np.ndarray, h: np.ndarray, v: np.ndarray) -> float | None:

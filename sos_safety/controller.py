@@ -247,9 +247,7 @@ class SafeTwistController:
         m = region.n_faces
         prog = self._moment_programs.get(m)
         if prog is None:
-            prog = self._moment_programs[m] = MomentProgram(
-                self.robot, self.config, m, self.config.moment_order
-            )
+            prog = self._moment_programs[m] = MomentProgram(self.robot, self.config, m, self.config.moment_order)
         sol = prog.solve(reference, region)
         extras = {
             "relaxation_bound": sol.bound,

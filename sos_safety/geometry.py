@@ -15,7 +15,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -138,29 +138,32 @@ def _check_bounded(A: np.ndarray, what: str) -> None:
         )
 
 
+@lru_cache(maxsize=64)
+def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(m, 1)
+
+
 def halfplane_vertices(A: np.ndarray, b: np.ndarray, what: str = "region") -> np.ndarray:
     """Vertices (counter-clockwise) of the bounded polygon ``{A x <= b}``; rows of ``A`` unit.
 
     Raises :class:`GeometryError` when the polygon is empty or has zero area.
     """
-    m = A.shape[0]
-    i, j = np.triu_indices(m, 1)
+    i, j = _pairs(A.shape[0])
     det = A[i, 0] * A[j, 1] - A[i, 1] * A[j, 0]
     ok = np.abs(det) > 1e-12
     i, j, det = i[ok], j[ok], det[ok]
-    x = (b[i] * A[j, 1] - b[j] * A[i, 1]) / det
-    y = (A[i, 0] * b[j] - A[j, 0] * b[i]) / det
-    pts = np.stack([x, y], axis=1)
+    pts = np.empty((len(i), 2))
+    pts[:, 0] = (b[i] * A[j, 1] - b[j] * A[i, 1]) / det
+    pts[:, 1] = (A[i, 0] * b[j] - A[j, 0] * b[i]) / det
     scale = 1.0 + np.abs(b).max()
-    feasible = np.all(pts @ A.T <= b + 1e-9 * scale, axis=1)
-    pts = pts[feasible]
+    pts = pts[(pts @ A.T <= b + 1e-9 * scale).all(axis=1)]
     if pts.shape[0] < 3:
         raise GeometryError(f"{what} is empty or degenerate (A x <= b has no interior)")
     centre = pts.mean(axis=0)
-    order = np.argsort(np.arctan2(pts[:, 1] - centre[1], pts[:, 0] - centre[0]))
-    pts = pts[order]
+    pts = pts[np.argsort(np.arctan2(pts[:, 1] - centre[1], pts[:, 0] - centre[0]))]
     # Drop duplicates (several lines through one vertex).
-    keep = np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1) > 1e-10 * scale
+    gap = np.abs(pts - np.concatenate([pts[-1:], pts[:-1]])).sum(axis=1)
+    keep = gap > 1e-10 * scale
     pts = pts[keep] if keep.sum() >= 3 else pts
     if polygon_area(pts) <= _AREA_TOL * scale**2:
         raise GeometryError(f"{what} is degenerate: zero area")
@@ -170,7 +173,7 @@ def halfplane_vertices(A: np.ndarray, b: np.ndarray, what: str = "region") -> np
 def polygon_area(vertices: np.ndarray) -> float:
     """Signed area (positive for counter-clockwise order)."""
     x, y = vertices[:, 0], vertices[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    return 0.5 * float(x[:-1] @ y[1:] - y[:-1] @ x[1:] + x[-1] * y[0] - y[-1] * x[0])
 
 
 # --------------------------------------------------------------------------------------------
@@ -242,9 +245,7 @@ class Polygon(Shape):
         if area < 0:
             V = V[::-1].copy()
             edges = np.roll(V, -1, axis=0) - V
-        cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(
-            edges, -1, axis=0
-        )[:, 0]
+        cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
         lengths = np.linalg.norm(edges, axis=1)
         if np.any(cross <= 1e-9 * lengths * np.roll(lengths, -1)):
             raise GeometryError(
@@ -401,8 +402,7 @@ class SemialgebraicSet(Shape):
         values = np.array([p(x0) for p in polys])
         if np.any(values <= 0):
             raise GeometryError(
-                f"interior_point {tuple(x0)} is not strictly inside the set "
-                f"(f_j values {np.round(values, 6).tolist()})"
+                f"interior_point {tuple(x0)} is not strictly inside the set (f_j values {np.round(values, 6).tolist()})"
             )
         self._polys = polys
         self.order = k

@@ -56,8 +56,15 @@ class MomentSolution:
 class MomentProgram:
     """Compiled moment relaxation for one robot, configuration and number of faces."""
 
-    def __init__(self, robot: Shape, config, n_faces: int, order: int | None = None,
-                 reduce_radical: bool | None = None, localize: bool | None = None):
+    def __init__(
+        self,
+        robot: Shape,
+        config,
+        n_faces: int,
+        order: int | None = None,
+        reduce_radical: bool | None = None,
+        localize: bool | None = None,
+    ):
         reduce_radical = config.reduce_radical if reduce_radical is None else reduce_radical
         localize = config.localize_branches if localize is None else localize
         l0 = lowest_order(reduce_radical)
@@ -159,9 +166,7 @@ class MomentProgram:
                 bld.entries(np.full(nz.size, r_n), ny + nz, -vec[nz])
         self.program: CompiledProgram = bld.compile(3 * n_faces)
         self._ell_riesz = np.stack([mb.riesz(ell) for ell in self.ells])
-        self._ell_v = np.stack(
-            [[mb.riesz(ell * Polynomial.variable(k, 3)) for k in (1, 2)] for ell in self.ells]
-        )
+        self._ell_v = np.stack([[mb.riesz(ell * Polynomial.variable(k, 3)) for k in (1, 2)] for ell in self.ells])
         self.localized = localize
         self.n_y = mb.size
 

@@ -158,4 +158,3 @@ class Polynomial:
     def __repr__(self) -> str:
         body = " + ".join(f"{c:g}*x^{e}" for e, c in sorted(self.terms.items()))
         return f"Polynomial({body or '0'})"
-

@@ -91,8 +91,10 @@ class ConicBuilder:
         rows = np.atleast_1d(np.asarray(rows, dtype=np.int64))
         cols = np.broadcast_to(np.asarray(cols, dtype=np.int64), rows.shape)
         vals = np.broadcast_to(np.asarray(vals, dtype=float), rows.shape)
-        par = np.full(rows.shape, -1, np.int64) if params is None else np.broadcast_to(
-            np.asarray(params, dtype=np.int64), rows.shape
+        par = (
+            np.full(rows.shape, -1, np.int64)
+            if params is None
+            else np.broadcast_to(np.asarray(params, dtype=np.int64), rows.shape)
         )
         self._rows.append(rows.copy())
         self._cols.append(cols.copy())
@@ -122,9 +124,7 @@ class ConicBuilder:
         indptr = np.cumsum(indptr)
         const = pars < 0
         base = np.bincount(pos[const], weights=vals[const], minlength=uniq.size)
-        S = sp.csr_matrix(
-            (vals[~const], (pos[~const], pars[~const])), shape=(uniq.size, max(n_params, 1))
-        )
+        S = sp.csr_matrix((vals[~const], (pos[~const], pars[~const])), shape=(uniq.size, max(n_params, 1)))
         return CompiledProgram(
             n_vars=self.n_vars,
             n_rows=self.n_rows,
@@ -168,9 +168,7 @@ class CompiledProgram:
         return self.base + self.S @ params
 
     def matrix(self, params: np.ndarray | None = None) -> sp.csc_matrix:
-        return sp.csc_matrix(
-            (self.a_data(params), self.indices, self.indptr), shape=(self.n_rows, self.n_vars)
-        )
+        return sp.csc_matrix((self.a_data(params), self.indices, self.indptr), shape=(self.n_rows, self.n_vars))
 
     @staticmethod
     def settings(**overrides) -> clarabel.DefaultSettings:

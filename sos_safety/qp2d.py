@@ -149,6 +149,7 @@ def solve_qp2(
     H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray, r: float, feas_tol: float = 0.0
 ) -> tuple[np.ndarray | None, float]:
     """Single problem; ``(None, inf)`` when infeasible."""
-    v, f = solve_qp2_batch(H[None], np.asarray(g)[None], np.asarray(G).reshape(1, -1, 2),
-                           np.asarray(h).reshape(1, -1), r, feas_tol)
+    v, f = solve_qp2_batch(
+        H[None], np.asarray(g)[None], np.asarray(G).reshape(1, -1, 2), np.asarray(h).reshape(1, -1), r, feas_tol
+    )
     return (None, np.inf) if not np.isfinite(f[0]) else (v[0], float(f[0]))

@@ -38,9 +38,7 @@ class Scenario:
     tight: bool  # some faces have only millimetres of clearance
 
 
-def random_region(
-    robot: Shape, rng: np.random.Generator, n_faces: int | None = None, tight: bool = False
-) -> Polytope:
+def random_region(robot: Shape, rng: np.random.Generator, n_faces: int | None = None, tight: bool = False) -> Polytope:
     """A bounded convex polygon containing ``robot``: each face tangent to the robot's support
     plus a random clearance (a few mm on some faces when ``tight``)."""
     m = int(rng.integers(3, 17)) if n_faces is None else n_faces

@@ -65,8 +65,13 @@ def test_polyline_projection_and_points():
     np.testing.assert_allclose(p, [2.0, 2.0])
     assert heading == pytest.approx(math.pi / 2)
     np.testing.assert_allclose(line.point_at(99.0)[0], [2.0, 3.0])
-    assert line.after(1.0).length == pytest.approx(4.0)
     assert line.near(np.array([[1.0, 0.05]]), 0.1) and not line.near(np.array([[1.0, 0.5]]), 0.1)
+    # Only the part beyond s_from counts: a point beside x = 1 is behind s = 1.5.
+    assert not line.near(np.array([[1.0, 0.05]]), 0.1, s_from=1.5)
+    assert line.near(np.array([[1.55, 0.05]]), 0.1, s_from=1.5)
+    assert line.near(np.array([[2.05, 2.5]]), 0.1, s_from=4.0) and not line.near(
+        np.array([[2.05, 0.5]]), 0.1, s_from=4.0
+    )
     with pytest.raises(GeometryError):
         Polyline(np.zeros((1, 2)))
 
@@ -131,11 +136,28 @@ def test_repeated_stall_at_a_blocked_spot_backs_out_along_the_driven_path():
     for x in np.arange(0.0, 2.0, 0.01):
         planner.update(Pose2D(x, 0.5, 0.1), np.zeros((0, 2)))
     stuck = Pose2D(2.0, 0.5, 0.1)
-    refs = [planner.update(stuck, np.zeros((0, 2))).reference for _ in range(200)]
-    assert planner.n_backtracks == 1 and planner.backtrack is not None
-    ref = refs[-1]
+    for _ in range(200):
+        ref = planner.update(stuck, np.zeros((0, 2))).reference
+        if planner.backtrack is not None:
+            break
+    assert planner.n_backtracks == 1
     # Behind the robot, on the driven path, with the heading the robot had there.
     assert ref.x < stuck.x - 0.5 and ref.y == pytest.approx(0.5) and ref.yaw == pytest.approx(0.1)
     # Once back at the end of the backtrack path, normal planning resumes.
     plan = planner.update(Pose2D(1.0, 0.5, 0.1), np.zeros((0, 2)))
     assert planner.backtrack is None and plan.reference.x > 1.0
+
+
+def test_a_backtrack_that_makes_no_progress_is_abandoned():
+    planner = _planner(stall_time=0.5, stall_distance=0.1, backtrack_distance=1.0)
+    for x in np.arange(0.0, 2.0, 0.01):
+        planner.update(Pose2D(x, 0.5, 0.1), np.zeros((0, 2)))
+    stuck = Pose2D(2.0, 0.5, 0.1)
+    for _ in range(200):
+        planner.update(stuck, np.zeros((0, 2)))
+        if planner.backtrack is not None:
+            break
+    assert planner.backtrack is not None
+    for _ in range(planner.stall_steps + 2):  # the robot cannot back out either
+        planner.update(stuck, np.zeros((0, 2)))
+    assert planner.backtrack is None
