@@ -100,25 +100,31 @@ def _sweep_polygon(V: np.ndarray, E: np.ndarray, d: np.ndarray, t: float) -> np.
 def _sweep_interval(m: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per row of ``m`` (points x faces), the interval ``[lo, hi]`` of ``s`` with ``-s k <= m``
     on every face (empty when ``lo > hi``)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = -m / k[None, :]
+    n = len(m)
     pos, neg = k > 1e-12, k < -1e-12
-    lo = np.max(np.where(pos[None, :], bound, -np.inf), axis=1)
-    hi = np.min(np.where(neg[None, :], bound, np.inf), axis=1)
-    parallel_out = np.any(~(pos | neg)[None, :] & (m < 0), axis=1)  # never inside along d
-    return np.where(parallel_out, np.inf, lo), np.where(parallel_out, -np.inf, hi)
+    lo = (-m[:, pos] / k[pos]).max(axis=1) if pos.any() else np.full(n, -np.inf)
+    hi = (-m[:, neg] / k[neg]).min(axis=1) if neg.any() else np.full(n, np.inf)
+    parallel = ~(pos | neg)
+    if parallel.any():  # a face parallel to d is never crossed: outside it, never inside
+        out = (m[:, parallel] < 0).any(axis=1)
+        lo, hi = np.where(out, np.inf, lo), np.where(out, -np.inf, hi)
+    return lo, hi
 
 
 def _project_to_polygon(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points ``(N, 2)`` on the boundary of convex polygon ``V`` and their distances."""
-    E = np.concatenate([V[1:], V[:1]]) - V  # (K, 2)
-    rel = P[:, None, :] - V[None, :, :]  # (N, K, 2)
-    t = np.clip(np.einsum("nkj,kj->nk", rel, E) / np.einsum("kj,kj->k", E, E), 0.0, 1.0)
-    D = rel - t[..., None] * E[None, :, :]  # from the nearest point of each edge to p
-    d2 = np.einsum("nkj,nkj->nk", D, D)
+    Ex = np.concatenate([V[1:, 0], V[:1, 0]]) - V[:, 0]
+    Ey = np.concatenate([V[1:, 1], V[:1, 1]]) - V[:, 1]
+    inv = 1.0 / (Ex * Ex + Ey * Ey)
+    rx = P[:, :1] - V[:, 0]  # (N, K): from each vertex to each point
+    ry = P[:, 1:] - V[:, 1]
+    t = np.minimum(np.maximum((rx * Ex + ry * Ey) * inv, 0.0), 1.0)
+    dx, dy = rx - t * Ex, ry - t * Ey  # from the nearest point of each edge to p
+    d2 = dx * dx + dy * dy
     k = np.argmin(d2, axis=1)
     rows = np.arange(len(P))
-    return P - D[rows, k], np.sqrt(d2[rows, k])
+    D = np.stack([dx[rows, k], dy[rows, k]], axis=1)
+    return P - D, np.sqrt(d2[rows, k])
 
 
 class FreeRegionExtractor:
@@ -287,7 +293,8 @@ class FreeRegionExtractor:
             faces_b.append(np.array(offsets))
         A = np.vstack(faces_A)
         b = np.concatenate(faces_b)
-        return Polytope(A, b), t, int(inside_box.sum())
+        # Unit normals, finite, bounded by the box; extract() certifies that it holds the robot.
+        return Polytope._trusted(A, b), t, int(inside_box.sum())
 
     def extract(
         self,

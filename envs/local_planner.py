@@ -91,6 +91,7 @@ class LocalPlanner:
         self.step_count = 0
         self.progress_history: list[float] = []
         self.virtual: list[tuple[np.ndarray, int]] = []  # (centre, expiry step)
+        self._virtual_cache: tuple[tuple, np.ndarray | None] = ((), None)
         self.history: list[np.ndarray] = []  # driven poses (x, y, yaw), for backing out
         self.backtrack: tuple[Polyline, np.ndarray] | None = None  # (path, yaw per vertex)
         self.n_replans = 0
@@ -109,10 +110,10 @@ class LocalPlanner:
         self.step_count += 1
         pos = pose.translation
         self._record(pose)
-        self.virtual = [(c, e) for c, e in self.virtual if e > self.step_count]
-        obstacles = points_world
-        if self.virtual:
-            obstacles = np.vstack([points_world, self._virtual_points()])
+        alive = [(c, e) for c, e in self.virtual if e > self.step_count]
+        if len(alive) != len(self.virtual):
+            self.virtual = alive
+        obstacles = np.vstack([points_world, self._virtual_points()]) if self.virtual else points_world
         if self.backtrack is not None:
             reference = self._backtrack_reference(pos)
             if reference is not None:
@@ -197,10 +198,14 @@ class LocalPlanner:
         return Pose2D(point[0], point[1], yaws[min(path.segment_at(target) + 1, len(yaws) - 1)])
 
     def _virtual_points(self) -> np.ndarray:
-        ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
-        ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        pts = [c + rr * ring for c, _ in self.virtual for rr in np.linspace(0.0, self.block_radius, 3)]
-        return np.vstack(pts)
+        """Points filling the virtual obstacles (kept until the set of obstacles changes)."""
+        key = tuple(id(c) for c, _ in self.virtual)
+        if self._virtual_cache[0] != key:
+            ang = np.linspace(0, 2 * math.pi, 16, endpoint=False)
+            ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+            pts = [c + rr * ring for c, _ in self.virtual for rr in np.linspace(0.0, self.block_radius, 3)]
+            self._virtual_cache = (key, np.vstack(pts))
+        return self._virtual_cache[1]
 
     def _valid_path_position(self, pos: np.ndarray, local_goal: np.ndarray, obstacles: np.ndarray) -> float | None:
         """The robot's arc length on the current local path if that path is still usable, else None."""

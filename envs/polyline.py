@@ -31,10 +31,11 @@ class Polyline:
 
     def project(self, point: np.ndarray) -> tuple[float, float]:
         """``(s, distance)`` of the point of the polyline nearest to ``point``."""
-        t = np.clip(np.einsum("ij,ij->i", point - self._a, self._ab) / self._L2, 0.0, 1.0)
-        d = np.hypot(*(self._a + t[:, None] * self._ab - point).T)
-        k = int(np.argmin(d))
-        return float(self._cum[k] + t[k] * self._seg[k]), float(d[k])
+        rx, ry = point[0] - self._a[:, 0], point[1] - self._a[:, 1]
+        t = np.minimum(np.maximum((rx * self._ab[:, 0] + ry * self._ab[:, 1]) / self._L2, 0.0), 1.0)
+        d2 = (rx - t * self._ab[:, 0]) ** 2 + (ry - t * self._ab[:, 1]) ** 2
+        k = int(np.argmin(d2))
+        return float(self._cum[k] + t[k] * self._seg[k]), math.sqrt(d2[k])
 
     def segment_at(self, s: float) -> int:
         """Index of the segment that holds arc length ``s`` (clamped)."""
@@ -57,7 +58,15 @@ class Polyline:
         a, ab, L2 = self._a[k:], self._ab[k:], self._L2[k:]
         t_min = np.zeros(len(a))
         t_min[0] = min(max((s_from - self._cum[k]) / self._seg[k], 0.0), 1.0)
-        rel = points[:, None, :] - a[None, :, :]
-        t = np.clip(np.einsum("nkj,kj->nk", rel, ab) / L2, t_min, 1.0)
-        d = rel - t[..., None] * ab[None]
-        return bool(np.any(np.einsum("nkj,nkj->nk", d, d) < radius * radius))
+        # Points outside the bounding box of that part, grown by the radius, cannot be near it.
+        lo = np.minimum(a.min(axis=0), self.points[-1]) - radius
+        hi = np.maximum(a.max(axis=0), self.points[-1]) + radius
+        points = points[
+            (points[:, 0] >= lo[0]) & (points[:, 0] <= hi[0]) & (points[:, 1] >= lo[1]) & (points[:, 1] <= hi[1])
+        ]
+        if len(points) == 0:
+            return False
+        rx = points[:, :1] - a[:, 0]  # (N, K), components kept apart: cheaper than (N, K, 2)
+        ry = points[:, 1:] - a[:, 1]
+        t = np.minimum(np.maximum((rx * ab[:, 0] + ry * ab[:, 1]) / L2, t_min), 1.0)
+        return bool(np.any((rx - t * ab[:, 0]) ** 2 + (ry - t * ab[:, 1]) ** 2 < radius * radius))

@@ -20,29 +20,37 @@ from tqdm import tqdm
 
 import envs  # noqa: F401
 from agents import SOSTrackerAgent
+from envs.polyline import Polyline
 from sos_safety import Pose2D
 
 
-def _free_poses(env, rng, n):
+def _free_poses(env, rng, n, lateral):
+    """Random poses within ``lateral`` metres of the world's path, heading along it +-0.5 rad,
+    whose footprint keeps 3 cm from every obstacle (checked on the densified outline)."""
     u = env.unwrapped
-    x0, x1, y0, y1 = u.world.map.bounds
+    path = Polyline(u.world.path)
+    outline = np.concatenate(
+        [u._footprint + t * (np.roll(u._footprint, -1, 0) - u._footprint) for t in np.linspace(0, 1, 20)]
+    )
     poses = []
     while len(poses) < n:
-        pose = Pose2D(rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(-np.pi, np.pi))
-        outline = pose.transform(u._footprint)
-        if u.world.map.distance(np.vstack([outline, pose.translation])).min() > 0.05:
+        point, heading = path.point_at(rng.uniform(0, path.length))
+        normal = np.array([-np.sin(heading), np.cos(heading)])
+        x, y = point + rng.uniform(-lateral, lateral) * normal
+        pose = Pose2D(x, y, heading + rng.uniform(-0.5, 0.5))
+        if u.world.map.distance(pose.transform(outline)).min() > 0.03:
             poses.append(pose)
     return poses
 
 
-def bench_free_region(env_id: str, n_scans: int, seed: int, **kwargs) -> dict:
+def bench_free_region(env_id: str, n_scans: int, seed: int, lateral: float, **kwargs) -> dict:
     """Time ``FreeRegionExtractor.extract`` on lidar scans from random free poses of one world."""
     env = gym.make(env_id, **kwargs)
     try:
         env.reset(seed=seed)
         u = env.unwrapped
         rng = np.random.default_rng(seed)
-        scans = [(u._lidar.scan(p), rng.uniform(-2, 2, 2)) for p in _free_poses(env, rng, n_scans)]
+        scans = [(u._lidar.scan(p), rng.uniform(-2, 2, 2)) for p in _free_poses(env, rng, n_scans, lateral)]
         u._extractor.extract(scans[0][0].points, scans[0][1], scans[0][0].hit_ranges)  # warm up
         times, faces, ok = [], [], 0
         for scan, target in tqdm(scans, desc=f"free region {env_id}", leave=False):
@@ -117,9 +125,9 @@ def main(argv: list[str] | None = None) -> str:
     args = parser.parse_args(argv)
 
     region_rows = [
-        bench_free_region("SOSNav/Forest-v0", args.scans, args.seed),
+        bench_free_region("SOSNav/Forest-v0", args.scans, args.seed, lateral=3.5),
         # A corridor: nearly every one of the 360 beams returns a point.
-        bench_free_region("SOSNav/LTurn-v0", args.scans, args.seed),
+        bench_free_region("SOSNav/LTurn-v0", args.scans, args.seed, lateral=0.15),
     ]
     step_rows = [
         bench_steps("SOSNav/Forest-v0", args.steps, args.seed, controller=False),
@@ -134,7 +142,7 @@ def main(argv: list[str] | None = None) -> str:
             "",
             f"Machine: {machine}. Command: `python scripts/bench_envs.py --scans {args.scans} --steps {args.steps}`.",
             "",
-            "## Free-region extraction (360-beam scans, random free poses)",
+            "## Free-region extraction (360-beam scans from random free poses along each world's path)",
             "",
             _table(region_rows),
             "",

@@ -503,12 +503,25 @@ class Polytope:
         self.A.setflags(write=False)
         self.b.setflags(write=False)
 
+    @classmethod
+    def _trusted(cls, A: np.ndarray, b: np.ndarray) -> Polytope:
+        """A region from data its producer guarantees: unit rows, finite, bounded, with nonempty
+        interior (e.g. a free region certified to contain a robot). Skips the checks of
+        ``__init__``; the vertices are computed when first asked for."""
+        self = object.__new__(cls)
+        self.A, self.b, self._vertices = A, b, None
+        self.A.setflags(write=False)
+        self.b.setflags(write=False)
+        return self
+
     @property
     def n_faces(self) -> int:
         return self.A.shape[0]
 
     @property
     def vertices(self) -> np.ndarray:
+        if self._vertices is None:
+            self._vertices = halfplane_vertices(self.A, self.b, "region")
         return self._vertices
 
     @classmethod
@@ -528,7 +541,7 @@ class Polytope:
     def transform(self, pose: Pose2D) -> Polytope:
         """This region, given in frame ``{f}``, expressed in the frame of ``pose`` (a pose in ``{f}``)."""
         R, p = pose.rotation, pose.translation
-        return Polytope(self.A @ R, self.b - self.A @ p)
+        return Polytope._trusted(self.A @ R, self.b - self.A @ p)  # a rigid motion keeps it valid
 
     def __eq__(self, other: object) -> bool:
         """Same normalized faces in the same order (exact comparison)."""
