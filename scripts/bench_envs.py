@@ -29,9 +29,10 @@ def _free_poses(env, rng, n, lateral):
     whose footprint keeps 3 cm from every obstacle (checked on the densified outline)."""
     u = env.unwrapped
     path = Polyline(u.world.path)
-    outline = np.concatenate(
+    edge = np.concatenate(
         [u._footprint + t * (np.roll(u._footprint, -1, 0) - u._footprint) for t in np.linspace(0, 1, 20)]
     )
+    outline = np.concatenate([scale * edge for scale in (1.0, 0.66, 0.33, 0.0)])  # and the inside
     poses = []
     while len(poses) < n:
         point, heading = path.point_at(rng.uniform(0, path.length))
