@@ -137,10 +137,13 @@ class PlanarNavEnv(gym.Env):
         except ConfigError:
             self._scene.close()  # do not leak the physics client of a rejected configuration
             raise
-        # The region's box reaches 2 m beyond the seed (less for short lidars), inside the range.
+        # Range noise can put a return behind the true surface: the faces keep three standard
+        # deviations more. The region's box reaches 2 m beyond the seed (less for short lidars).
+        self.effective_margin = self.region_margin + 3.0 * lidar_noise
         self._extractor = FreeRegionExtractor(
             self.robot,
-            margin=self.region_margin,
+            margin=self.effective_margin,
+            noise_floor=3.0 * lidar_noise,
             beam_spacing=self._lidar.beam_spacing,
             max_range=self.lidar_range,
             seed_length=min(1.5, 0.5 * self.lidar_range),
@@ -195,7 +198,7 @@ class PlanarNavEnv(gym.Env):
         self._planner = LocalPlanner(
             world.path,
             world.goal,
-            inflation=self._inscribed + self.region_margin,
+            inflation=self._inscribed + self.effective_margin,
             robot_radius=self.robot.radius,
             sensor_range=self.lidar_range,
             control_dt=self.control_dt,

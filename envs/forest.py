@@ -77,6 +77,7 @@ class ForestEnv(PlanarNavEnv):
     | ``lidar_beams``, ``lidar_fov`` | 360, 2 pi | number of beams, field of view (rad) |
     | ``lidar_range``, ``lidar_noise`` | 5, 0 | range (m), std of Gaussian range noise (m) |
     | ``region_margin`` | 0.03 | m each region face keeps from each lidar point, plus half the beam spacing there |
+    |  |  | and three standard deviations of ``lidar_noise`` (``env.unwrapped.effective_margin``) |
     | ``lookahead`` | 1.0 | distance of the local reference along the local path, m |
     | ``goal_tolerance``, ``goal_yaw_tolerance`` | 0.2, 0.35 | success tolerances, m and rad |
     | ``terminate_on_collision`` | False | end the episode at the first contact |
@@ -145,7 +146,7 @@ class ForestEnv(PlanarNavEnv):
             "density": tuple(density),
             "tree_radius": tuple(tree_radius),
             "min_gap": min_gap,
-            "route_clearance": self.region_margin + 0.02,
+            "route_clearance": self.effective_margin + 0.02,
         }
         self.world_seed = world_seed
         self._fixed_world: World | None = None

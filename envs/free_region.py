@@ -142,6 +142,9 @@ class FreeRegionExtractor:
         box_margin: the bounding box extends this far beyond the seed, metres (clipped so that
             its corners stay within ``max_range``).
         n_directions: directions of the outer polygon of non-polygonal shapes.
+        noise_floor: the cap on margins near the robot never goes below this (metres): with noisy
+            ranges a point may lie behind the true surface, so capping at the measured clearance
+            alone would let the noise walk the robot closer. Three range-noise deviations.
     """
 
     def __init__(
@@ -155,9 +158,11 @@ class FreeRegionExtractor:
         seed_backoff: float = 0.1,
         box_margin: float = 2.0,
         n_directions: int = 24,
+        noise_floor: float = 0.0,
     ):
         for name, value, lo in (
             ("margin", margin, 0.0),
+            ("noise_floor", noise_floor, 0.0),
             ("beam_spacing", beam_spacing, 0.0),
             ("seed_length", seed_length, 0.0),
             ("seed_backoff", seed_backoff, 0.0),
@@ -176,6 +181,7 @@ class FreeRegionExtractor:
             float(seed_backoff),
             float(box_margin),
         )
+        self.noise_floor = float(noise_floor)
         outer = Polygon(footprint_polygon(robot, n_directions))  # F, contains the robot
         self.G, self.h, self.V = outer.normals, outer.offsets, outer.vertices
         self._E = np.roll(self.V, -1, axis=0) - self.V
@@ -278,7 +284,7 @@ class FreeRegionExtractor:
             if np.any(cut):
                 near = np.einsum("ij,ij->i", P, P) <= (self._reach + m_p.max()) ** 2
                 c = _project_to_polygon(P[near], self.V)[1].min() + self._delta_F if np.any(near) else np.inf
-                m_p = np.where(cut, np.minimum(m_p, c), m_p)
+                m_p = np.where(cut, np.minimum(m_p, max(c, self.noise_floor)), m_p)
             remaining = np.argsort(dist - m_p)  # disks closest to the seed first
             normals, offsets = [], []
             while remaining.size:

@@ -36,6 +36,13 @@ def test_rectangle_crosses_a_short_forest_without_collision():
     assert episode.metrics["collisions"] == 0 and episode.uncertified_commands == 0
 
 
+def test_noisy_lidar_still_gives_zero_collisions():
+    # 1 cm range noise: faces keep three deviations more, and never less than that near the robot.
+    episode = _drive("SOSNav/Forest-v0", 1, length=14.0, width=6.0, lidar_noise=0.01)
+    assert episode.metrics["success"], episode.metrics
+    assert episode.metrics["collisions"] == 0 and episode.metrics["min_clearance"] > 0.0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(10))
 def test_rectangle_crosses_the_forest_on_ten_seeds(seed):
