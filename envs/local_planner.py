@@ -129,8 +129,9 @@ class LocalPlanner:
         if replanned:
             path = self._replan(pos, s_goal, local_goal, obstacles)
             if path is None or (stalled and self._stuck):
-                if self._start_backtrack():
-                    return LocalPlan(self._backtrack_reference(pos), self.backtrack[0].points, True, stalled)
+                reference = self._backtrack_reference(pos) if self._start_backtrack() else None
+                if reference is not None:
+                    return LocalPlan(reference, self.backtrack[0].points, True, stalled)
                 path = self._straight(pos, s_goal, local_goal)
             self.path = path
             s_path = self.path.project(pos)[0]
