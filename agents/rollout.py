@@ -30,7 +30,6 @@ def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -
     obs, info = env.reset(seed=seed)
     record = EpisodeRecorder(env.unwrapped.control_dt)
     record.add(info)
-    poses = [info["pose"].as_array()]
     statuses: dict[str, int] = {}
     uncertified = 0
     steps = 0
@@ -44,7 +43,6 @@ def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1
         record.add(info, solve_time)
-        poses.append(info["pose"].as_array())
         if terminated or truncated:
             break
-    return Episode(episode_metrics(record), np.asarray(poses), statuses, uncertified, steps)
+    return Episode(episode_metrics(record), np.asarray(record.poses), statuses, uncertified, steps)

@@ -11,7 +11,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +23,7 @@ from sos_safety.geometry import wrap_angle
 from .free_region import FreeRegion, FreeRegionExtractor
 from .lidar import Lidar
 from .local_planner import LocalPlanner
+from .options import check_number
 from .rendering import TopDownRenderer
 from .robots import footprint_polygon, inscribed_radius, make_robot
 from .scene import ROBOT_GROUP, BulletScene
@@ -62,14 +63,6 @@ class StageTimings(Mapping):
         return "StageTimings(" + ", ".join(f"{k}={1e3 * v:.3f} ms" for k, v in self._values.items()) + ")"
 
 
-def _positive(name: str, value: Any, allow_zero: bool = False) -> float:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ConfigError(f"{name} must be a finite number {bound}, got {value!r}")
-    return float(value)
-
-
 class PlanarNavEnv(gym.Env):
     """Base class of the planar sos-nav worlds (see :class:`envs.ForestEnv` for the full docs)."""
 
@@ -100,21 +93,20 @@ class PlanarNavEnv(gym.Env):
     ):
         super().__init__()
         self.robot: Shape = make_robot(robot)
-        self.control_rate = _positive("control_rate", control_rate)
+        self.control_rate = check_number("control_rate", control_rate)
         self.control_dt = 1.0 / self.control_rate
-        self.v_max = _positive("v_max", v_max)
-        self.omega_max = _positive("omega_max", omega_max)
-        self.lidar_range = _positive("lidar_range", lidar_range)
-        self.region_margin = _positive("region_margin", region_margin, allow_zero=True)
-        self.lookahead = _positive("lookahead", lookahead)
-        self.goal_tolerance = _positive("goal_tolerance", goal_tolerance)
-        self.goal_yaw_tolerance = _positive("goal_yaw_tolerance", goal_yaw_tolerance)
+        self.v_max = check_number("v_max", v_max)
+        self.omega_max = check_number("omega_max", omega_max)
+        self.region_margin = check_number("region_margin", region_margin, allow_zero=True)
+        self.lookahead = check_number("lookahead", lookahead)
+        self.goal_tolerance = check_number("goal_tolerance", goal_tolerance)
+        self.goal_yaw_tolerance = check_number("goal_yaw_tolerance", goal_yaw_tolerance)
         self.terminate_on_collision = bool(terminate_on_collision)
         self.reward_weights = {
-            "progress": _positive("progress_weight", progress_weight, allow_zero=True),
-            "collision": _positive("collision_penalty", collision_penalty, allow_zero=True),
-            "time": _positive("time_penalty", time_penalty, allow_zero=True),
-            "goal": _positive("goal_bonus", goal_bonus, allow_zero=True),
+            "progress": check_number("progress_weight", progress_weight, allow_zero=True),
+            "collision": check_number("collision_penalty", collision_penalty, allow_zero=True),
+            "time": check_number("time_penalty", time_penalty, allow_zero=True),
+            "goal": check_number("goal_bonus", goal_bonus, allow_zero=True),
         }
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(
@@ -123,20 +115,20 @@ class PlanarNavEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(self.control_rate))}
 
-        lidar_noise = _positive("lidar_noise", lidar_noise, allow_zero=True)
         self._scene = BulletScene(gui=render_mode == "human")
         try:
             self._lidar = Lidar(
                 self._scene.client,
                 n_beams=lidar_beams,
                 fov=lidar_fov,
-                max_range=self.lidar_range,
+                max_range=lidar_range,
                 noise_std=lidar_noise,
                 ignore_group=ROBOT_GROUP,
             )
         except ConfigError:
             self._scene.close()  # do not leak the physics client of a rejected configuration
             raise
+        self.lidar_range, lidar_noise = self._lidar.max_range, self._lidar.noise_std
         # Range noise can put a return behind the true surface: the faces keep three standard
         # deviations more. The region's box reaches 2 m beyond the seed (less for short lidars).
         self.effective_margin = self.region_margin + 3.0 * lidar_noise
@@ -244,7 +236,9 @@ class PlanarNavEnv(gym.Env):
             "goal": w["goal"] * float(reached),
         }
         self._progress = progress
-        obs, info = self._sense(collision=onset, terms=terms, clearance=clearance, t_collision=t_collision)
+        obs, info = self._sense(
+            collision=onset, terms=terms, clearance=clearance, t_collision=t_collision, reached=reached
+        )
         terminated = reached or (self.terminate_on_collision and onset)
         if self.render_mode == "human":
             self.render()
@@ -272,13 +266,20 @@ class PlanarNavEnv(gym.Env):
         d = math.hypot(goal.x - self.pose.x, goal.y - self.pose.y)
         return d <= self.goal_tolerance and abs(wrap_angle(goal.yaw - self.pose.yaw)) <= self.goal_yaw_tolerance
 
-    def _sense(self, *, collision: bool, terms: dict, clearance: float | None = None, t_collision: float = 0.0):
+    def _sense(
+        self,
+        *,
+        collision: bool,
+        terms: dict,
+        clearance: float | None = None,
+        t_collision: float = 0.0,
+        reached: bool | None = None,
+    ):
         t0 = time.perf_counter()
         scan = self._lidar.scan(self.pose, self.np_random)
         t1 = time.perf_counter()
-        points_world = self.pose.transform(scan.points)
         if self.uses_planner:
-            local = self._planner.update(self.pose, points_world, self._progress)
+            local = self._planner.update(self.pose, self.pose.transform(scan.points), self._progress)
             reference_world, local_path = local.reference, local.path
         else:
             reference_world, local_path = self.world.goal, self.world.path
@@ -319,7 +320,7 @@ class PlanarNavEnv(gym.Env):
             "distance_to_goal": float(np.hypot(*(self.world.goal.translation - self.pose.translation))),
             "reward_terms": terms,
             "timings": StageTimings(lidar=t1 - t0, planning=t2 - t1, free_region=t3 - t2, collision=t_collision),
-            "is_success": self._goal_reached(),
+            "is_success": self._goal_reached() if reached is None else reached,
             "replanned": bool(self.uses_planner and local.replanned),
             "stalled": bool(self.uses_planner and local.stalled),
         }

@@ -185,6 +185,9 @@ class FreeRegionExtractor:
         outer = Polygon(footprint_polygon(robot, n_directions))  # F, contains the robot
         self.G, self.h, self.V = outer.normals, outer.offsets, outer.vertices
         self._E = np.roll(self.V, -1, axis=0) - self.V
+        # The documented stop: inside the footprint, so the controller can only stop.
+        stop = Polytope(self.G, 0.5 * self.h)
+        self._stop = (stop, certify(robot, stop).margin)
         self._reach = float(np.hypot(self.V[:, 0], self.V[:, 1]).max()) + self.margin
         # h_A: the support function the controller certifies with (exact for polygons and
         # ellipses, an SOS upper bound otherwise), and delta_F = max (h_F - h_A), how far the
@@ -335,5 +338,5 @@ class FreeRegionExtractor:
                 logger.debug("free region failed its check; reusing the last valid region")
                 return FreeRegion(last, "last_valid", seed, n, last_cert.margin, time.perf_counter() - t0)
         logger.debug("no valid free region: the robot overlaps the scan (footprint margin %.3g m)", cert.margin)
-        stop = Polytope(self.G, 0.5 * self.h)  # inside the footprint: the controller can only stop
-        return FreeRegion(stop, "invalid", seed, n, certify(self.robot, stop).margin, time.perf_counter() - t0)
+        stop, stop_margin = self._stop
+        return FreeRegion(stop, "invalid", seed, n, stop_margin, time.perf_counter() - t0)

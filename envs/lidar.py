@@ -10,6 +10,8 @@ import pybullet as p
 
 from sos_safety import ConfigError, Pose2D
 
+from .options import check_number
+
 
 @dataclass(frozen=True, eq=False)
 class LidarScan:
@@ -54,15 +56,11 @@ class Lidar:
     ):
         if not isinstance(n_beams, int) or isinstance(n_beams, bool) or n_beams < 3:
             raise ConfigError(f"lidar_beams must be an integer >= 3, got {n_beams!r}")
-        for name, value, ok in (
-            ("lidar_fov", fov, lambda v: 0 < v <= 2.0 * math.pi),
-            ("lidar_range", max_range, lambda v: v > 0),
-            ("lidar_noise", noise_std, lambda v: v >= 0),
-        ):
-            if not (isinstance(value, int | float) and math.isfinite(value) and ok(value)):
-                raise ConfigError(f"{name} out of range or not a number: {value!r}")
-        self.client, self.n_beams, self.fov = client, n_beams, float(fov)
-        self.max_range, self.height, self.noise_std = float(max_range), float(height), float(noise_std)
+        self.client, self.n_beams = client, n_beams
+        self.fov = fov = check_number("lidar_fov", fov, maximum=2.0 * math.pi)
+        self.max_range = check_number("lidar_range", max_range)
+        self.noise_std = check_number("lidar_noise", noise_std, allow_zero=True)
+        self.height = float(height)
         full = math.isclose(fov, 2.0 * math.pi)
         self.angles = (
             np.arange(n_beams) * (fov / n_beams) - math.pi if full else np.linspace(-fov / 2, fov / 2, n_beams)

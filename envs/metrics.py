@@ -31,7 +31,7 @@ class EpisodeRecorder:
     """
 
     control_dt: float
-    positions: list = field(default_factory=list)
+    poses: list = field(default_factory=list)  # (x, y, yaw) per step
     path_distances: list = field(default_factory=list)
     map_times: list = field(default_factory=list)
     solve_times: list = field(default_factory=list)
@@ -48,7 +48,7 @@ class EpisodeRecorder:
         if self.start is None:
             self.start = p
             self.goal = info["goal"].translation
-        self.positions.append(p)
+        self.poses.append(pose.as_array())
         path = info.get("local_path")
         if path is not None and len(path) >= 2:
             self.path_distances.append(Polyline(path).project(p)[1])
@@ -69,7 +69,7 @@ def _stats(values) -> dict:
 
 def episode_metrics(record: EpisodeRecorder) -> dict:
     """The metrics of one recorded run (see the module docstring for the definitions)."""
-    P = np.asarray(record.positions, dtype=float)
+    P = np.asarray(record.poses, dtype=float).reshape(-1, 3)[:, :2]
     driven = float(np.hypot(*np.diff(P, axis=0).T).sum()) if len(P) > 1 else 0.0
     straight = float(np.hypot(*(record.goal - record.start))) if record.start is not None else float("nan")
     d = np.asarray(record.path_distances, dtype=float)

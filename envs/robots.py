@@ -62,3 +62,12 @@ def prism_vertices(robot: Shape, z_min: float, z_max: float) -> list[list[float]
     """The prism over :func:`footprint_polygon` between heights ``z_min`` and ``z_max`` (body frame)."""
     V = footprint_polygon(robot)
     return [[float(x), float(y), z] for z in (z_min, z_max) for x, y in V]
+
+
+def densify(vertices: np.ndarray, per_edge: int = 20) -> np.ndarray:
+    """Points ``per_edge`` to an edge along the closed polygon ``vertices`` (for distance checks
+    that must see the edges, not only the corners)."""
+    V = np.asarray(vertices, dtype=float)
+    E = np.roll(V, -1, axis=0) - V
+    t = np.linspace(0.0, 1.0, max(int(per_edge), 2), endpoint=False)
+    return (V[:, None, :] + t[None, :, None] * E[:, None, :]).reshape(-1, 2)

@@ -21,6 +21,7 @@ from tqdm import tqdm
 import envs  # noqa: F401
 from agents import SOSTrackerAgent
 from envs.polyline import Polyline
+from envs.robots import densify
 from sos_safety import Pose2D
 
 
@@ -29,9 +30,7 @@ def _free_poses(env, rng, n, lateral):
     whose footprint keeps 3 cm from every obstacle (checked on the densified outline)."""
     u = env.unwrapped
     path = Polyline(u.world.path)
-    edge = np.concatenate(
-        [u._footprint + t * (np.roll(u._footprint, -1, 0) - u._footprint) for t in np.linspace(0, 1, 20)]
-    )
+    edge = densify(u._footprint, 20)
     outline = np.concatenate([scale * edge for scale in (1.0, 0.66, 0.33, 0.0)])  # and the inside
     poses = []
     while len(poses) < n:

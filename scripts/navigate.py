@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import multiprocessing as mp
 import sys
 import time
@@ -102,6 +101,9 @@ def _markdown(rows: list[dict], title: str, command: str) -> str:
 def _plot(results: list[dict], path: Path, footprint_every: int) -> None:
     import matplotlib
 
+    from envs.world_map import WorldMap
+    from sos_safety import Pose2D
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Polygon
@@ -114,20 +116,18 @@ def _plot(results: list[dict], path: Path, footprint_every: int) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(12, max(2.5, 12 * aspect) * len(panels) + 0.5), squeeze=False)
     colors = plt.cm.tab10.colors
     for ax, world in zip(axes[:, 0], panels, strict=True):
-        for x, y, r in world["circles"]:
+        obstacles = WorldMap(world["bounds"], world["circles"], world["boxes"])
+        for x, y, r in obstacles.circles:
             ax.add_patch(Circle((x, y), r, color="0.3"))
-        for x, y, hx, hy, yaw in world["boxes"]:
-            c, s = math.cos(yaw), math.sin(yaw)
-            corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]) @ np.array([[c, s], [-s, c]]) + (x, y)
+        for corners in obstacles.box_corners():
             ax.add_patch(Polygon(corners, color="0.3"))
         same = [r for r in results if r["seed"] == world["seed"]] if n_panels > 1 else results
         for k, r in enumerate(same):
             color = colors[k % len(colors)]
             P = r["poses"]
             ax.plot(P[:, 0], P[:, 1], color=color, lw=1.2, label=f"{r['robot']} seed {r['seed']}")
-            for x, y, yaw in P[::footprint_every]:
-                c, s = math.cos(yaw), math.sin(yaw)
-                fp = r["footprint"] @ np.array([[c, s], [-s, c]]) + (x, y)
+            for pose in P[::footprint_every]:
+                fp = Pose2D(*pose).transform(r["footprint"])
                 ax.add_patch(Polygon(fp, fill=False, ec=color, lw=0.6, alpha=0.7))
         gx, gy, _ = world["goal"]
         ax.plot(gx, gy, "g*", ms=12)

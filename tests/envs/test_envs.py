@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs  # noqa: F401  (registers the ids)
-from envs.robots import ROBOT_NAMES
+from envs.robots import ROBOT_NAMES, densify
 from envs.world_map import WorldMap
 from sos_safety import ConfigError, InputError, Polygon, Polytope, Pose2D, certify, se2_exp
 
@@ -229,7 +229,7 @@ def test_clearance_matches_geometry():
             _, _, _, _, info = env.step(np.array([0.3, 0.1, 0.4]))
         pose = info["pose"]
         boundary = pose.transform(u.robot.vertices)
-        edges = np.concatenate([boundary + t * (np.roll(boundary, -1, 0) - boundary) for t in np.linspace(0, 1, 400)])
+        edges = densify(boundary, 400)
         true = u.world.map.distance(edges).min()
         assert info["clearance"] == pytest.approx(true, abs=1.5e-3)
     finally:

@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from envs.free_region import FreeRegionExtractor, _sweep_polygon
+from envs.robots import densify
 from envs.world_map import WorldMap
 from sos_safety import Ellipse, GeometryError, Polygon, Pose2D, SemialgebraicSet, certify
 
@@ -38,7 +39,7 @@ def _scan(world: WorldMap, max_range: float = 5.0) -> tuple[np.ndarray, np.ndarr
 def _outline(robot, n: int = 1024) -> np.ndarray:
     """Dense boundary samples (a polygon's boundary() gives only its vertices)."""
     B = robot.boundary(n)
-    return np.concatenate([B + t * (np.roll(B, -1, 0) - B) for t in np.linspace(0, 1, max(2, n // len(B)))])
+    return densify(B, max(2, n // len(B)))
 
 
 def _random_world(rng: np.random.Generator, robot, clearance: float) -> WorldMap:
@@ -56,7 +57,7 @@ def _random_world(rng: np.random.Generator, robot, clearance: float) -> WorldMap
 def _region_samples(region, rng, n=3000) -> np.ndarray:
     V = region.vertices
     pts = rng.uniform(V.min(0), V.max(0), (n, 2))
-    edges = np.concatenate([V + t * (np.roll(V, -1, 0) - V) for t in np.linspace(0, 1, 60)])
+    edges = densify(V, 60)
     return np.vstack([pts[region.contains(pts)], edges])
 
 

@@ -1,0 +1,18 @@
+"""Validation of numeric constructor options, with errors that name the option."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sos_safety import ConfigError
+
+
+def check_number(name: str, value: Any, *, allow_zero: bool = False, maximum: float | None = None) -> float:
+    """``value`` as a float if it is a finite number ``> 0`` (``>= 0`` with ``allow_zero``) and
+    at most ``maximum``; else :class:`~sos_safety.ConfigError` naming ``name``."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero) or (maximum is not None and value > maximum):
+        bound = (">= 0" if allow_zero else "> 0") + (f" and <= {maximum:g}" if maximum is not None else "")
+        raise ConfigError(f"{name} must be a finite number {bound}, got {value!r}")
+    return float(value)
