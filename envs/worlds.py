@@ -167,8 +167,12 @@ def forest_world(
         world = WorldMap((0.0, L, 0.0, W), circles=trees, boxes=walls)
         route = find_route(world, robot, (start.x, start.y), (goal.x, goal.y), clearance=route_clearance)
         if route.exists:
-            gaps = _narrowest_gap(trees, W)
-            facts = {"trees": len(trees), "narrowest_gap": gaps, "attempts": attempt, "density": (d0, d1)}
+            facts = {
+                "trees": len(trees),
+                "narrowest_gap": _narrowest_gap(world),
+                "attempts": attempt,
+                "density": (d0, d1),
+            }
             return World(world, start, goal, np.array([[start.x, start.y], [goal.x, goal.y]]), facts)
         logger.info("forest attempt %d has no route for the robot; drawing another", attempt)
     raise ConfigError(
@@ -177,14 +181,11 @@ def forest_world(
     )
 
 
-def _narrowest_gap(trees: np.ndarray, width: float) -> float:
-    """Smallest free distance between two trees or a tree and the long walls."""
-    if len(trees) == 0:
-        return float(width)
-    gaps = [np.min(trees[:, 1] - trees[:, 2]), np.min(width - trees[:, 1] - trees[:, 2])]
-    if len(trees) > 1:
-        d = np.hypot(*(trees[:, None, :2] - trees[None, :, :2]).transpose(2, 0, 1))
-        d = d - trees[:, None, 2] - trees[None, :, 2]
-        np.fill_diagonal(d, np.inf)
-        gaps.append(d.min())
-    return float(min(gaps))
+def _narrowest_gap(world: WorldMap) -> float:
+    """Smallest free distance between a tree and any other obstacle (trees and walls)."""
+    C = world.circles
+    if len(C) == 0:
+        return float("inf")
+    gaps = world.obstacle_distances(C[:, :2]) - C[:, 2:3]  # circles come first: the diagonal is self
+    gaps[np.arange(len(C)), np.arange(len(C))] = np.inf
+    return float(gaps.min())
