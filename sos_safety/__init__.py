@@ -1,10 +1,13 @@
 """sos_safety: certified geometry-aware safe twists for robots with real, non-circular shapes.
 
 Implements Li et al., "Geometry-Aware Safety-Critical Local Reactive Controller for Robot
-Navigation in Unknown and Cluttered Environments" (Sections II-IV) for planar robots.
+Navigation in Unknown and Cluttered Environments" (Sections II-IV) for planar robots,
+and a safety filter (:func:`certify_action`, the gymnasium wrapper :class:`SafetyFilter`) that
+projects any proposed twist into the certified safe set.
 """
 
-from .certify import Certificate, certify, certify_screw_motion
+from .action_filter import ActionCertifier, FilterResult, certify_action
+from .certify import Certificate, certify, certify_screw_motion, certify_twist
 from .controller import ControllerConfig, SafeTwistController, Solution
 from .exceptions import ConfigError, GeometryError, InputError, SOSSafetyError
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, SemialgebraicSet, Shape
@@ -12,6 +15,11 @@ from .kinematics import se2_exp
 from .polynomials import Polynomial
 
 __all__ = [
+    "ActionCertifier",
+    "FilterResult",
+    "SafetyFilter",
+    "certify_action",
+    "certify_twist",
     "Certificate",
     "ConfigError",
     "ControllerConfig",
@@ -33,3 +41,12 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # The gymnasium wrapper is imported on first use, so that the core needs no gymnasium.
+    if name == "SafetyFilter":
+        from .wrappers import SafetyFilter
+
+        return SafetyFilter
+    raise AttributeError(f"module 'sos_safety' has no attribute {name!r}")

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, SemialgebraicSet, Shape
-from .kinematics import screw_pose
+from .kinematics import se2_exp
 
 IDENTITY = Pose2D(0.0, 0.0, 0.0)
 
@@ -105,13 +105,34 @@ def certify_screw_motion(
     With ``substeps``, the poses at ``k theta / substeps`` must clear :func:`sweep_margin` for a
     rotating screw; the returned margin is the worst ``slack - required`` over sub-steps.
     """
+    # The screw step is the twist (v_hat, w) held for the time theta: one code path for both.
     v_hat = np.asarray(v_hat, dtype=float)
-    if substeps is None or w == 0:
-        return certify(robot, region, screw_pose(w, v_hat, theta))
-    need = sweep_margin(robot, math.hypot(*v_hat), theta, substeps)
+    return certify_twist(robot, region, (v_hat[0], v_hat[1], w), theta, substeps)
+
+
+def certify_twist(
+    robot: Shape,
+    region: Polytope,
+    twist: np.ndarray,
+    dt: float,
+    substeps: int | None = None,
+) -> Certificate:
+    """Certify the pose reached by holding any body twist ``(v_x, v_y, omega_z)`` for ``dt``.
+
+    The general counterpart of :func:`certify_screw_motion` for twists outside the screw set
+    (any yaw rate, not only ``0`` or ``+-omega_max``). With ``substeps``, the whole motion is
+    certified: a rotating twist moves every point on an arc about the instantaneous centre
+    ``c`` with ``|c| = |v| / |omega_z|`` through the angle ``|omega_z| dt``, so the sub-step
+    poses must clear :func:`sweep_margin` for that centre and angle. The start pose is not
+    checked here (callers check it once per step).
+    """
+    vx, vy, wz = (float(t) for t in twist)
+    if substeps is None or wz == 0.0:
+        return certify(robot, region, se2_exp((vx, vy, wz), dt))
+    need = sweep_margin(robot, math.hypot(vx, vy) / abs(wz), abs(wz) * dt, substeps)
     worst: Certificate | None = None
     for k in range(1, substeps + 1):
-        c = certify(robot, region, screw_pose(w, v_hat, theta * k / substeps))
+        c = certify(robot, region, se2_exp((vx, vy, wz), dt * k / substeps))
         if worst is None or c.margin - need < worst.margin:
             worst = Certificate(c.margin - need >= 0.0, c.margin - need, c.face, c.method, c.resolution)
     assert worst is not None

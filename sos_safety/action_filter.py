@@ -1,0 +1,196 @@
+"""Safety filter core: turn any proposed body twist into a certified one (no gymnasium needed).
+
+The proposed twist ``V = (v_x, v_y, omega_z)`` becomes a reference: the pose it would reach after
+``dt``, ``T_r = exp(dt V)`` in the body frame. Then:
+
+1. if holding ``V`` for ``dt`` is itself certified (the start pose and the whole motion lie in
+   the free region with the configured margin, checked by :func:`sos_safety.certify.certify_twist`),
+   ``V`` passes unchanged: it attains ``J = 0``, the smallest possible cost;
+2. otherwise the SOS program (paper eq. add_safety_condition_qm) with reference ``T_r`` returns
+   the certified twist closest to ``V`` in the paper's cost ``J``
+   (:class:`sos_safety.SafeTwistController`), re-checked independently before it is returned;
+3. if no moving command is certified, or the solver fails, the command is the zero twist: the
+   robot stays where it is, which is certified whenever it is inside the region now.
+
+Step 1 matters for filtering: the screw set of the program only contains yaw rates ``0`` and
+``+-omega_max``, so without it every proposal with another yaw rate would be changed even in
+open space. ``pass_through=False`` disables it (every command then comes from the program).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from .certify import certify, certify_twist
+from .controller import ControllerConfig, SafeTwistController, Solution
+from .exceptions import InputError
+from .geometry import Polytope, Shape
+from .kinematics import se2_exp
+
+logger = logging.getLogger(__name__)
+
+#: Values of :attr:`FilterResult.status`.
+FILTER_STATUSES = ("passed", "optimal", "fallback", "stopped", "unsafe_start", "failed")
+
+
+@dataclass(frozen=True, eq=False)
+class FilterResult:
+    """What the safety filter did with one proposed twist.
+
+    Attributes:
+        action: the twist to execute ``(v_x, v_y, omega_z)``, float64.
+        proposed: the proposal after clipping to the action bounds (if any were given).
+        active: the filter changed the command (``action != proposed``).
+        correction: Euclidean norm of ``action - proposed``.
+        certified: the independent geometric check passed for ``action`` (for the zero twist:
+            the robot is inside the region now).
+        status: ``"passed"`` (the proposal was certified as is), ``"optimal"`` / ``"fallback"``
+            (the program's command, see :class:`sos_safety.Solution`), ``"stopped"`` (no moving
+            command is certified: zero twist), ``"unsafe_start"`` (the robot is not inside the
+            region: zero twist, ``certified`` False), ``"failed"`` (the solver raised: zero twist).
+        solve_time: wall time of the whole filter call, seconds.
+        margin: certification margin of ``action`` in metres.
+        solution: the controller's :class:`~sos_safety.Solution` when the program ran, else None.
+    """
+
+    action: np.ndarray
+    proposed: np.ndarray
+    active: bool
+    correction: float
+    certified: bool
+    status: str
+    solve_time: float
+    margin: float
+    solution: Solution | None = None
+
+    @property
+    def failed(self) -> bool:
+        return self.status == "failed"
+
+
+def _as_twist(twist: object) -> np.ndarray:
+    try:
+        a = np.asarray(twist, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"twist must be a numeric (v_x, v_y, omega_z), got {twist!r}") from exc
+    if a.shape != (3,):
+        raise InputError(f"twist must have shape (3,) = (v_x, v_y, omega_z), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"twist contains NaN or inf: {a}")
+    return a
+
+
+class ActionCertifier:
+    """Certifies proposed twists for one robot and configuration (build once, call each step).
+
+    Args:
+        robot: the robot shape ``A`` in its body frame.
+        config: the controller settings; ``config.dt`` is the period the command is held for.
+        pass_through: let a proposal whose own motion is certified through unchanged (see the
+            module docstring).
+        low, high: optional action bounds; proposals are clipped to them component-wise first,
+            as the environment would clip them.
+    """
+
+    def __init__(
+        self,
+        robot: Shape,
+        config: ControllerConfig | None = None,
+        *,
+        pass_through: bool = True,
+        low: np.ndarray | None = None,
+        high: np.ndarray | None = None,
+    ):
+        self.controller = SafeTwistController(robot, config)
+        self.robot, self.config = self.controller.robot, self.controller.config
+        self.pass_through = bool(pass_through)
+        self.low = None if low is None else np.asarray(low, dtype=float).reshape(3)
+        self.high = None if high is None else np.asarray(high, dtype=float).reshape(3)
+        cfg = self.config
+        self._substeps = cfg.sweep_substeps if cfg.certify_sweep else None
+
+    def __call__(self, region: Polytope, twist: object) -> FilterResult:
+        t0 = time.perf_counter()
+        a = _as_twist(twist)
+        if self.low is not None:
+            a = np.clip(a, self.low, self.high)
+        if not isinstance(region, Polytope):
+            raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
+        try:
+            return self._filter(region, a, t0)
+        except Exception:  # a filter never crashes the control loop
+            logger.exception("safety filter failed; commanding the zero twist")
+            try:
+                start = certify(self.robot, region)
+                certified, margin = start.contained, start.margin
+            except Exception:
+                certified, margin = False, -math.inf
+            return self._result(np.zeros(3), a, certified, "failed", t0, margin, None)
+
+    def _filter(self, region: Polytope, a: np.ndarray, t0: float) -> FilterResult:
+        cfg = self.config
+        if self.pass_through:
+            start = certify(self.robot, region)
+            if start.contained:
+                cert = certify_twist(self.robot, region, a, cfg.dt, self._substeps)
+                if cert.contained and cert.margin >= cfg.margin:
+                    return self._result(a, a, True, "passed", t0, cert.margin, None)
+        sol = self.controller.solve(se2_exp(a, cfg.dt), region)
+        status = "failed" if "error" in sol.extras else sol.status
+        return self._result(sol.twist, a, sol.certified, status, t0, sol.margin, sol)
+
+    @staticmethod
+    def _result(action, proposed, certified, status, t0, margin, solution) -> FilterResult:
+        action = np.asarray(action, dtype=float)
+        correction = float(np.linalg.norm(action - proposed))
+        return FilterResult(
+            action=action,
+            proposed=proposed,
+            active=bool(correction > 0.0),
+            correction=correction,
+            certified=bool(certified),
+            status=status,
+            solve_time=time.perf_counter() - t0,
+            margin=float(margin),
+            solution=solution,
+        )
+
+
+_CACHE: OrderedDict[tuple[int, int, bool], ActionCertifier] = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def certify_action(
+    robot: Shape,
+    region: Polytope,
+    twist: object,
+    config: ControllerConfig | None = None,
+    *,
+    pass_through: bool = True,
+) -> FilterResult:
+    """Certified twist closest to ``twist`` for ``robot`` in ``region`` (both in the body frame).
+
+    The functional form of :class:`ActionCertifier`, for users without gymnasium. The compiled
+    controller is cached per ``(robot, config)`` object pair, so calling this every control step
+    with the same robot and config costs one filter step, not a controller build.
+
+    Raises:
+        InputError: the twist is not three finite numbers, or ``region`` is not a Polytope.
+    """
+    key = (id(robot), id(config), bool(pass_through))
+    certifier = _CACHE.get(key)
+    # The cache holds the objects, so their ids cannot be reused while an entry lives.
+    if certifier is None or certifier.robot is not robot or (config is not None and certifier.config is not config):
+        certifier = ActionCertifier(robot, config, pass_through=pass_through)
+        _CACHE[key] = certifier
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return certifier(region, twist)

@@ -1,0 +1,205 @@
+"""The gymnasium safety filter: any policy's twist, projected into the certified safe set.
+
+``SafetyFilter(gym.make("SOSNav/Forest-v0"))`` is the whole integration. The wrapper works with
+any environment that implements :class:`SafetyFilterEnv`; the sos-nav environments do.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .action_filter import ActionCertifier, FilterResult
+from .controller import ControllerConfig
+from .exceptions import ConfigError
+from .geometry import Polytope, Shape
+
+logger = logging.getLogger(__name__)
+
+
+@runtime_checkable
+class SafetyFilterEnv(Protocol):
+    """What :class:`SafetyFilter` needs from an environment (``env.unwrapped``).
+
+    * ``robot``: the robot shape, a :class:`sos_safety.Shape` in the body frame;
+    * ``control_dt``: seconds each action is held for;
+    * ``action_space``: a ``Box`` of shape ``(3,)``, the body twist ``(v_x, v_y, omega_z)`` in
+      m/s and rad/s, applied as ``T_{t+1} = T_t exp(control_dt V)`` (exact SE(2) integration);
+    * ``reset()`` and every ``step()`` return ``info["free_region"]``: the convex free region
+      around the robot now, a :class:`sos_safety.Polytope` in the body frame, whose points are
+      free of obstacles (any safety margin already applied).
+    """
+
+    robot: Shape
+    control_dt: float
+    action_space: gym.Space
+
+
+def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
+    """Controller settings matched to a :class:`SafetyFilterEnv`.
+
+    ``dt`` is the env's control period and the limits are its action bounds
+    (``v_max = min(high[0], high[1])``: the program bounds ``|v|`` by a disk inside the box),
+    the whole motion over the step is certified (``certify_sweep=True``), ``Q_p = diag(5, 2)``
+    as in the paper and ``Q_R = I``, which makes the rectangle turn early enough in narrow gaps
+    (see :func:`agents.tracker_config`). Any field can be overridden.
+    """
+    u = env.unwrapped
+    _check_protocol(u)
+    high = np.asarray(u.action_space.high, dtype=float)
+    settings: dict[str, Any] = {
+        "dt": float(u.control_dt),
+        "v_max": float(min(high[0], high[1])),
+        "omega_max": float(high[2]),
+        "Q_p": np.diag([5.0, 2.0]),
+        "Q_R": np.eye(4),
+        "certify_sweep": True,
+    }
+    settings.update(overrides)
+    return ControllerConfig(**settings)
+
+
+def _check_protocol(u: object) -> None:
+    missing = [name for name in ("robot", "control_dt", "action_space") if not hasattr(u, name)]
+    if missing:
+        raise ConfigError(
+            f"SafetyFilter needs an env implementing sos_safety.wrappers.SafetyFilterEnv; "
+            f"{type(u).__name__} lacks {', '.join(missing)}"
+        )
+    space = u.action_space
+    if not isinstance(space, spaces.Box):
+        raise ConfigError(f"SafetyFilter needs a Box action space (a body twist), got {type(space).__name__}")
+    if space.shape != (3,):
+        raise ConfigError(f"SafetyFilter needs a Box(3) action space (v_x, v_y, omega_z), got shape {space.shape}")
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        raise ConfigError("SafetyFilter needs finite action bounds")
+    if not np.allclose(space.low, -space.high) or np.any(space.high <= 0):
+        raise ConfigError(f"SafetyFilter needs symmetric action bounds around 0, got {space.low} .. {space.high}")
+    dt = u.control_dt
+    if not isinstance(dt, int | float) or not math.isfinite(dt) or dt <= 0:
+        raise ConfigError(f"env.unwrapped.control_dt must be a positive number, got {dt!r}")
+
+
+class SafetyFilter(gym.ActionWrapper):
+    """Projects every proposed action into the set of twists certified to keep the robot inside
+    the current free region (paper Sec. III, with the proposal's one-step pose as reference).
+
+    Each step the proposal (clipped to the action box, as the env would) is certified as is and
+    passes unchanged when it is safe; otherwise the SOS program returns the certified twist that
+    minimises the paper's cost ``J`` to the pose the proposal would reach; when nothing moving
+    is certified, or the solver fails, the zero twist is sent (see
+    :mod:`sos_safety.action_filter`).
+
+    Args:
+        env: an environment implementing :class:`SafetyFilterEnv`.
+        robot: the shape to certify; defaults to ``env.unwrapped.robot``.
+        config: controller settings; defaults to :func:`config_for_env`. ``config.dt`` must be
+            at least ``control_dt`` (the certificate must cover the time the command is held)
+            and the limits must lie inside the action box (a certified command is never clipped).
+        pass_through: let certified proposals through unchanged (default True).
+
+    ``info`` gains ``filter_active`` (the command changed), ``filter_correction`` (norm of the
+    change), ``certified`` (the executed command passed the independent check), ``solve_time``
+    (s), ``filter_status`` (see :data:`sos_safety.action_filter.FILTER_STATUSES`),
+    ``proposed_action``, ``filtered_action``, and per-episode counts ``filter_interventions``,
+    ``filter_failures`` (solver failures answered with the zero twist) and
+    ``filter_uncertified`` (zero twists sent while the robot was outside the region).
+
+    Raises:
+        ConfigError: the env does not implement the protocol, its action space is not a
+            ``Box(3)`` with symmetric finite bounds, ``info`` lacks ``free_region``, or the
+            config does not match the env.
+        InputError: an action contains NaN or inf, or has the wrong shape.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        robot: Shape | None = None,
+        config: ControllerConfig | None = None,
+        *,
+        pass_through: bool = True,
+    ):
+        super().__init__(env)
+        u = env.unwrapped
+        _check_protocol(u)
+        robot = u.robot if robot is None else robot
+        config = config_for_env(env) if config is None else config
+        if not isinstance(config, ControllerConfig):
+            raise ConfigError(f"config must be a sos_safety.ControllerConfig, got {type(config).__name__}")
+        if config.dt < u.control_dt * (1.0 - 1e-9):
+            raise ConfigError(
+                f"config.dt = {config.dt} s is shorter than the env's control_dt = {u.control_dt} s: "
+                "the certificate would not cover the whole time the command is held"
+            )
+        high = np.asarray(self.action_space.high, dtype=float)
+        if config.v_max > min(high[0], high[1]) * (1 + 1e-9) or config.omega_max > high[2] * (1 + 1e-9):
+            raise ConfigError(
+                f"config limits (v_max={config.v_max}, omega_max={config.omega_max}) exceed the action bounds {high}: "
+                "the env would clip certified commands"
+            )
+        self.certifier = ActionCertifier(
+            robot, config, pass_through=pass_through, low=self.action_space.low, high=self.action_space.high
+        )
+        self._region: Polytope | None = None
+        self.last_result: FilterResult | None = None
+        self._counts = {"filter_interventions": 0, "filter_failures": 0, "filter_uncertified": 0}
+
+    @property
+    def config(self) -> ControllerConfig:
+        return self.certifier.config
+
+    def _take_region(self, info: dict) -> None:
+        region = info.get("free_region") if isinstance(info, dict) else None
+        if not isinstance(region, Polytope):
+            raise ConfigError(
+                "SafetyFilter needs info['free_region'] (a sos_safety.Polytope in the body frame) from reset() "
+                f"and step(); {type(self.env.unwrapped).__name__} returned "
+                f"{'no such key' if region is None else type(region).__name__}"
+            )
+        self._region = region
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._take_region(info)
+        self._counts = dict.fromkeys(self._counts, 0)
+        self.last_result = None
+        return obs, info
+
+    def action(self, action):
+        """The certified twist for ``action`` in the current free region.
+
+        Returned in float64, exactly as certified: rounding it to the space's float32 could move
+        a command that sits on a face of the certified set outside it by ~1e-8.
+        """
+        if self._region is None:
+            raise gym.error.ResetNeeded("call reset() before step(): the filter needs the first free region")
+        result = self.certifier(self._region, action)
+        self.last_result = result
+        return result.action
+
+    def step(self, action):
+        safe = self.action(action)
+        result = self.last_result
+        obs, reward, terminated, truncated, info = self.env.step(safe)
+        self._counts["filter_interventions"] += int(result.active)
+        self._counts["filter_failures"] += int(result.failed)
+        self._counts["filter_uncertified"] += int(not result.certified)
+        info = dict(info)
+        info.update(
+            filter_active=result.active,
+            filter_correction=result.correction,
+            certified=result.certified,
+            solve_time=result.solve_time,
+            filter_status=result.status,
+            proposed_action=result.proposed,
+            filtered_action=result.action,
+            **self._counts,
+        )
+        self._take_region(info)
+        return obs, reward, terminated, truncated, info
