@@ -12,6 +12,12 @@ The proposed twist ``V = (v_x, v_y, omega_z)`` becomes a reference: the pose it 
 3. if no moving command is certified, or the solver fails, the command is the zero twist: the
    robot stays where it is, which is certified whenever it is inside the region now.
 
+With ``certify_sweep`` the program imposes the arc bound of the sweep at the largest speed
+(``|v_hat| = v_limit``) so that its faces stay linear, while the check of step 1 uses the
+proposal's own speed: the program's certified set is a slightly smaller inner approximation
+(by at most ``(v_limit - |v_hat|) theta^2 / 2`` metres per face, 0.1 mm at 50 Hz), so the
+returned command is optimal over that set, not over everything the check accepts.
+
 Step 1 matters for filtering: the screw set of the program only contains yaw rates ``0`` and
 ``+-omega_max``, so without it every proposal with another yaw rate would be changed even in
 open space. ``pass_through=False`` disables it (every command then comes from the program).
@@ -76,7 +82,7 @@ class FilterResult:
 
 def _as_twist(twist: object) -> np.ndarray:
     try:
-        a = np.asarray(twist, dtype=float).reshape(-1)
+        a = np.array(twist, dtype=float).reshape(-1)  # a copy: results must not alias the caller's buffer
     except (TypeError, ValueError) as exc:
         raise InputError(f"twist must be a numeric (v_x, v_y, omega_z), got {twist!r}") from exc
     if a.shape != (3,):
@@ -119,7 +125,9 @@ class ActionCertifier:
         t0 = time.perf_counter()
         a = _as_twist(twist)
         if self.low is not None:
-            a = np.clip(a, self.low, self.high)
+            a = np.maximum(a, self.low)
+        if self.high is not None:
+            a = np.minimum(a, self.high)
         if not isinstance(region, Polytope):
             raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
         try:

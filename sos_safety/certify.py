@@ -129,7 +129,10 @@ def certify_twist(
     vx, vy, wz = (float(t) for t in twist)
     if substeps is None or wz == 0.0:
         return certify(robot, region, se2_exp((vx, vy, wz), dt))
-    need = sweep_margin(robot, math.hypot(vx, vy) / abs(wz), abs(wz) * dt, substeps)
+    # sweep_margin(robot, |v| / |wz|, |wz| dt, n), multiplied out: no division, so a tiny
+    # (even subnormal) yaw rate gives the translation's bound, not inf * 0.
+    step = dt / substeps
+    need = 0.5 * (robot.radius * (wz * step) ** 2 + math.hypot(vx, vy) * abs(wz) * step * step)
     worst: Certificate | None = None
     for k in range(1, substeps + 1):
         c = certify(robot, region, se2_exp((vx, vy, wz), dt * k / substeps))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import numbers
 from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -46,8 +47,8 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
     ``dt`` is the env's control period and the limits are its action bounds
     (``v_max = min(high[0], high[1])``: the program bounds ``|v|`` by a disk inside the box),
     the whole motion over the step is certified (``certify_sweep=True``), ``Q_p = diag(5, 2)``
-    as in the paper and ``Q_R = I``, which makes the rectangle turn early enough in narrow gaps
-    (see :func:`agents.tracker_config`). Any field can be overridden.
+    as in the paper and ``Q_R = I`` (the paper's 0.1 I lets the rectangle reach narrow gaps
+    nose-first and wedge; see :func:`agents.tracker_config`). Any field can be overridden.
     """
     u = env.unwrapped
     _check_protocol(u)
@@ -81,7 +82,7 @@ def _check_protocol(u: object) -> None:
     if not np.allclose(space.low, -space.high) or np.any(space.high <= 0):
         raise ConfigError(f"SafetyFilter needs symmetric action bounds around 0, got {space.low} .. {space.high}")
     dt = u.control_dt
-    if not isinstance(dt, int | float) or not math.isfinite(dt) or dt <= 0:
+    if not isinstance(dt, numbers.Real) or isinstance(dt, bool) or not math.isfinite(dt) or dt <= 0:
         raise ConfigError(f"env.unwrapped.control_dt must be a positive number, got {dt!r}")
 
 
@@ -99,8 +100,9 @@ class SafetyFilter(gym.ActionWrapper):
         env: an environment implementing :class:`SafetyFilterEnv`.
         robot: the shape to certify; defaults to ``env.unwrapped.robot``.
         config: controller settings; defaults to :func:`config_for_env`. ``config.dt`` must be
-            at least ``control_dt`` (the certificate must cover the time the command is held)
-            and the limits must lie inside the action box (a certified command is never clipped).
+            ``control_dt``, or longer with ``certify_sweep`` (the certificate must cover the
+            pose after ``control_dt``), and the limits must lie inside the action box (a
+            certified command is never clipped).
         pass_through: let certified proposals through unchanged (default True).
 
     ``info`` gains ``filter_active`` (the command changed), ``filter_correction`` (norm of the
@@ -109,6 +111,8 @@ class SafetyFilter(gym.ActionWrapper):
     ``proposed_action``, ``filtered_action``, and per-episode counts ``filter_interventions``,
     ``filter_failures`` (solver failures answered with the zero twist) and
     ``filter_uncertified`` (zero twists sent while the robot was outside the region).
+    ``solve_time`` is wall-clock time, so Gymnasium's ``check_env`` determinism check (which
+    compares infos) fails on the wrapped env by design; check the env itself.
 
     Raises:
         ConfigError: the env does not implement the protocol, its action space is not a
@@ -136,6 +140,11 @@ class SafetyFilter(gym.ActionWrapper):
             raise ConfigError(
                 f"config.dt = {config.dt} s is shorter than the env's control_dt = {u.control_dt} s: "
                 "the certificate would not cover the whole time the command is held"
+            )
+        if not config.certify_sweep and abs(config.dt - u.control_dt) > 1e-9 * u.control_dt:
+            raise ConfigError(
+                f"config.dt = {config.dt} s differs from the env's control_dt = {u.control_dt} s and only the end "
+                "pose is certified (certify_sweep=False): the pose reached after control_dt would not be"
             )
         high = np.asarray(self.action_space.high, dtype=float)
         if config.v_max > min(high[0], high[1]) * (1 + 1e-9) or config.omega_max > high[2] * (1 + 1e-9):
