@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -23,6 +24,9 @@ from agents import SOSTrackerAgent
 from envs.polyline import Polyline
 from envs.robots import densify
 from sos_safety import Pose2D
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_utils import markdown_table  # noqa: E402
 
 
 def _free_poses(env, rng, n, lateral):
@@ -109,13 +113,6 @@ def bench_steps(env_id: str, n_steps: int, seed: int, controller: bool, **kwargs
         env.close()
 
 
-def _table(rows: list[dict]) -> str:
-    cols = list(rows[0])
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scans", type=int, default=500)
@@ -144,11 +141,11 @@ def main(argv: list[str] | None = None) -> str:
             "",
             "## Free-region extraction (360-beam scans from random free poses along each world's path)",
             "",
-            _table(region_rows),
+            markdown_table(region_rows),
             "",
             "## Environment step throughput (lidar + local planning + free region + collision query)",
             "",
-            _table(step_rows),
+            markdown_table(step_rows),
             "",
         ]
     )

@@ -30,6 +30,7 @@ from sos_safety import ActionCertifier, SafeTwistController
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_solver import machine  # noqa: E402
+from report_utils import markdown_table  # noqa: E402
 
 PROPOSALS = ("tracker", "into nearest face", "random", "project always")
 
@@ -106,13 +107,6 @@ def bench(n_steps: int, seeds: int, robot: str, seed: int) -> tuple[list[dict], 
     return rows, {"steps": len(states), "robot": robot}
 
 
-def _table(rows: list[dict]) -> str:
-    cols = list(rows[0])
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-    return "\n".join(lines)
-
-
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=1500, help="recorded forest states")
@@ -126,7 +120,7 @@ def main(argv: list[str] | None = None) -> str:
     rows, meta = bench(args.steps, args.seeds, args.robot, args.seed)
     text = (
         f"# Safety filter vs bare controller, per step ({meta['robot']}, {meta['steps']} forest states)\n\n"
-        f"Machine: {machine()}\n\n{_table(rows)}\n\n"
+        f"Machine: {machine()}\n\n{markdown_table(rows)}\n\n"
         "'projected %': share of steps where the filter changed the proposal (it ran the SOS program).\n"
     )
     out = Path(args.out)

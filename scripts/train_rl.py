@@ -16,7 +16,6 @@ The forest variant and the hyperparameters are the dataclasses of :mod:`agents.r
 from __future__ import annotations
 
 import argparse
-import csv
 import logging
 import multiprocessing as mp
 import sys
@@ -25,6 +24,9 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_utils import markdown_table, write_csv  # noqa: E402
 
 ARMS = {"on": (True,), "off": (False,), "both": (True, False)}
 
@@ -92,7 +94,6 @@ def _summary_row(result: dict) -> dict:
 
 
 def _markdown(algo: str, rows: list[dict], command: str, task_text: str) -> str:
-    cols = list(rows[0])
     lines = [
         f"# {algo.upper()} on the sos-nav forest, with and without the safety filter",
         "",
@@ -100,11 +101,7 @@ def _markdown(algo: str, rows: list[dict], command: str, task_text: str) -> str:
         "",
         task_text,
         "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "---|" * len(cols),
-    ]
-    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
-    lines += [
+        markdown_table(rows),
         "",
         "Success: the goal reached with zero collisions. Collisions: contact onsets (a contact ends the",
         "episode). Evaluation uses the deterministic policy on forests the agents never trained on.",
@@ -151,13 +148,6 @@ def _plot(results: list[dict], path: Path, window: int = 20) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -239,8 +229,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     )
     report = _markdown(args.algo, rows, command, task_text)
     (out / "report.md").write_text(report)
-    _write_csv(out / "summary.csv", rows)
-    _write_csv(out / "report.csv", [{"arm": r["arm"], **row} for r in results for row in r["eval_rows"]])
+    write_csv(out / "summary.csv", rows)
+    write_csv(out / "report.csv", [{"arm": r["arm"], **row} for r in results for row in r["eval_rows"]])
     _plot(results, out / "learning_curves.png")
     print(report)
     print(f"report: {out / 'report.md'} (report.csv, summary.csv, learning_curves.png); models under {out}/")

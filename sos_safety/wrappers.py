@@ -6,7 +6,6 @@ any environment that implements :class:`SafetyFilterEnv`; the sos-nav environmen
 
 from __future__ import annotations
 
-import logging
 import math
 import numbers
 from typing import Any, Protocol, runtime_checkable
@@ -19,8 +18,6 @@ from .action_filter import ActionCertifier, FilterResult
 from .controller import ControllerConfig
 from .exceptions import ConfigError
 from .geometry import Polytope, Shape
-
-logger = logging.getLogger(__name__)
 
 
 @runtime_checkable
