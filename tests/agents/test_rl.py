@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.logger import Logger  # noqa: E402
 
 from agents.rl import (  # noqa: E402
     CompactObservation,
@@ -78,6 +81,14 @@ def test_safety_stats_callback_counts_what_the_infos_say():
     assert cb.collisions == 1 and cb.uncertified == 1 and cb.failures == 1
     assert [(e.episode_return, e.length, e.collisions) for e in cb.episodes] == [(-3.0, 12, 1)]
     assert cb._active == 1 and cb._steps == 3
+    # ... and records them to the SB3 logger at the end of each rollout.
+    logger = Logger(folder=None, output_formats=[])
+    cb.model = SimpleNamespace(logger=logger)
+    cb._on_rollout_end()
+    assert logger.name_to_value["safety/collisions"] == 1
+    assert logger.name_to_value["safety/intervention_rate"] == pytest.approx(1 / 3)
+    assert logger.name_to_value["safety/uncertified"] == 1 and logger.name_to_value["safety/failures"] == 1
+    assert logger.name_to_value["safety/episodes"] == 1
 
 
 @pytest.mark.parametrize("vec_env", ["dummy", "subproc"])
@@ -129,3 +140,11 @@ def test_train_and_load_reject_bad_input(tmp_path):
         make_training_env(TINY, True, vec_env="ray")
     with pytest.raises(FileNotFoundError, match="config.json"):
         load_run(tmp_path)
+
+
+def test_wall_clock_budget_stops_training_early():
+    hp = algo_config("ppo", n_steps=32, batch_size=32, n_epochs=1, net_arch=(8,))
+    run = train("ppo", True, task=TINY, hyperparameters=hp, timesteps=100_000, max_minutes=0.02, n_envs=1,
+                progress=False)  # fmt: skip
+    assert run.stopped_early and run.timesteps < 100_000
+    assert run.train_time < 30.0
