@@ -2,7 +2,7 @@
 
 Examples::
 
-    python scripts/train_rl.py --algo ppo --timesteps 300000 --parallel   # both arms, side by side
+    python scripts/train_rl.py --algo ppo --timesteps 200000 --parallel   # both arms, side by side
     python scripts/train_rl.py --algo sac --filter on --timesteps 50000
 
 For each arm (``filtered`` / ``unfiltered``) the model, its ``config.json`` and its training
@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
     parser.add_argument("--filter", choices=sorted(ARMS), default="both", help="with the filter, without, or both")
-    parser.add_argument("--timesteps", type=int, default=300_000, help="training budget per arm")
+    parser.add_argument("--timesteps", type=int, default=200_000, help="training budget per arm")
     parser.add_argument("--max-minutes", type=float, default=None, help="also stop an arm after this wall time")
     parser.add_argument("--n-envs", type=int, default=2)
     parser.add_argument("--vec-env", choices=("dummy", "subproc"), default="dummy")
