@@ -48,3 +48,23 @@ def test_random_policy_behind_the_filter_2000_steps(forest, seed, hold):
     assert totals["collisions"] == 0, totals
     assert totals["uncertified"] == 0, totals
     assert totals["min_clearance"] > 0.0, totals
+
+
+WORLDS = {
+    "dense forest, 1 cm noise": ("SOSNav/Forest-v0", {"length": 12.0, "width": 4.0, "density": (0.3, 0.6)}),
+    "L-turn, 1 cm noise": ("SOSNav/LTurn-v0", {}),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["rectangle", "triangle", "diamond", "hexagon", "ellipse"])
+@pytest.mark.parametrize("world", list(WORLDS))
+def test_held_random_policy_behind_the_filter_every_shape(world, robot):
+    env_id, kwargs = WORLDS[world]
+    env = SafetyFilter(gym.make(env_id, robot=robot, control_rate=10.0, lidar_noise=0.01, **kwargs))
+    try:
+        totals = drive_random(env, 7, 2000, hold=25)
+    finally:
+        env.close()
+    assert totals["collisions"] == 0 and totals["uncertified"] == 0, totals
+    assert totals["interventions"] > 100, totals  # the policy did push into obstacles
