@@ -22,6 +22,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_utils import plot_trajectories  # noqa: E402
+
 ENV_IDS = {"lturn": "SOSNav/LTurn-v0", "forest": "SOSNav/Forest-v0"}
 ROBOTS = ("rectangle", "triangle", "diamond", "hexagon", "ellipse")
 
@@ -98,48 +101,6 @@ def _markdown(rows: list[dict], title: str, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plot(results: list[dict], path: Path, footprint_every: int) -> None:
-    import matplotlib
-
-    from envs.world_map import WorldMap
-    from sos_safety import Pose2D
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Polygon
-
-    worlds = {r["seed"]: r for r in results}
-    n_panels = len(worlds) if len({(r["circles"].tobytes(), r["boxes"].tobytes()) for r in results}) > 1 else 1
-    panels = list(worlds.values())[:n_panels] if n_panels > 1 else [results[0]]
-    x0, x1, y0, y1 = results[0]["bounds"]
-    aspect = (y1 - y0) / (x1 - x0)
-    fig, axes = plt.subplots(len(panels), 1, figsize=(12, max(2.5, 12 * aspect) * len(panels) + 0.5), squeeze=False)
-    colors = plt.cm.tab10.colors
-    for ax, world in zip(axes[:, 0], panels, strict=True):
-        obstacles = WorldMap(world["bounds"], world["circles"], world["boxes"])
-        for x, y, r in obstacles.circles:
-            ax.add_patch(Circle((x, y), r, color="0.3"))
-        for corners in obstacles.box_corners():
-            ax.add_patch(Polygon(corners, color="0.3"))
-        same = [r for r in results if r["seed"] == world["seed"]] if n_panels > 1 else results
-        for k, r in enumerate(same):
-            color = colors[k % len(colors)]
-            P = r["poses"]
-            ax.plot(P[:, 0], P[:, 1], color=color, lw=1.2, label=f"{r['robot']} seed {r['seed']}")
-            for pose in P[::footprint_every]:
-                fp = Pose2D(*pose).transform(r["footprint"])
-                ax.add_patch(Polygon(fp, fill=False, ec=color, lw=0.6, alpha=0.7))
-        gx, gy, _ = world["goal"]
-        ax.plot(gx, gy, "g*", ms=12)
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        ax.set_aspect("equal")
-        ax.legend(loc="upper left", fontsize=7, ncol=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def _parse_env_args(items: list[str]) -> dict:
     out = {}
     for item in items:
@@ -199,7 +160,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    _plot(results, out / f"{stem}.png", args.footprint_every)
+    for r in results:
+        r["label"] = f"{r['robot']} seed {r['seed']}"
+    plot_trajectories(results, out / f"{stem}.png", args.footprint_every)
     print(_markdown(rows, f"SOS tracker, {ENV_IDS[args.env]}", command))
     print(f"report: {out / stem}.md (.csv, .png)")
     return rows

@@ -8,8 +8,9 @@ Examples::
 For each arm (``filtered`` / ``unfiltered``) the model, its ``config.json`` and its training
 episodes go to ``<out>/<name>/<algo>_<arm>/``; the policy is then evaluated on
 ``--eval-episodes`` unseen forests (seeds ``--eval-seed``, ``+1``, ...). The report
-``<out>/<name>/report.md`` (+ ``.csv`` per episode, ``summary.csv`` and ``learning_curves.png``:
-return, success and collisions per episode during training) compares the arms.
+``<out>/<name>/report.md`` (+ ``.csv`` per episode, ``summary.csv``, ``learning_curves.png``:
+return, success and collisions per episode during training, and ``eval_trajectories.png``)
+compares the arms.
 The forest variant and the hyperparameters are the dataclasses of :mod:`agents.rl.config`.
 """
 
@@ -26,9 +27,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_utils import markdown_table, write_csv  # noqa: E402
+from report_utils import markdown_table, plot_trajectories, write_csv  # noqa: E402
 
 ARMS = {"on": (True,), "off": (False,), "both": (True, False)}
+#: Evaluation forests drawn in eval_trajectories.png (each arm's runs on them side by side).
+TRAJECTORY_PANELS = 3
 
 
 def arm_name(filtered: bool) -> str:
@@ -69,6 +72,7 @@ def run_arm(job: dict) -> dict:
         "episodes": [asdict(e) for e in run.episodes],
         "eval": summary.as_dict(),
         "eval_rows": summary.rows,
+        "eval_trajectories": summary.trajectories,
         "path": str(run.path),
     }
 
@@ -107,6 +111,10 @@ def _markdown(algo: str, rows: list[dict], command: str, task_text: str) -> str:
         "episode). Evaluation uses the deterministic policy on forests the agents never trained on.",
         "",
         "![learning curves](learning_curves.png)",
+        "",
+        f"Evaluation runs on the first {TRAJECTORY_PANELS} evaluation forests, footprints every 2 s:",
+        "",
+        "![evaluation trajectories](eval_trajectories.png)",
     ]
     return "\n".join(lines) + "\n"
 
@@ -232,8 +240,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
     write_csv(out / "summary.csv", rows)
     write_csv(out / "report.csv", [{"arm": r["arm"], **row} for r in results for row in r["eval_rows"]])
     _plot(results, out / "learning_curves.png")
+    shown = [
+        {**t, "label": f"{r['arm']}, seed {t['seed']}"}
+        for r in results
+        for t in r["eval_trajectories"][:TRAJECTORY_PANELS]
+    ]
+    plot_trajectories(shown, out / "eval_trajectories.png", footprint_every=20)
     print(report)
-    print(f"report: {out / 'report.md'} (report.csv, summary.csv, learning_curves.png); models under {out}/")
+    print(f"report: {out / 'report.md'} (report.csv, summary.csv, learning_curves.png, eval_trajectories.png)")
+    print(f"models: {out}/<algo>_<arm>/model.zip with config.json")
     return rows
 
 

@@ -202,9 +202,14 @@ def load_run(path: str | Path) -> tuple[BaseAlgorithm, dict[str, Any], ForestTas
 
 @dataclass
 class EvaluationSummary:
-    """Per-episode results of :func:`evaluate` and their aggregates (``evaluate_policy``-style)."""
+    """Per-episode results of :func:`evaluate` and their aggregates (``evaluate_policy``-style).
+
+    ``trajectories`` holds, per episode, the driven poses ``(T, 3)`` and the world they were
+    driven in (obstacles, bounds, goal, the robot footprint) for plotting.
+    """
 
     rows: list[dict[str, Any]] = field(default_factory=list)
+    trajectories: list[dict[str, Any]] = field(default_factory=list)
 
     def _col(self, key: str) -> np.ndarray:
         return np.array([r[key] for r in self.rows], dtype=float)
@@ -272,13 +277,27 @@ def evaluate(
         for i in range(n_episodes):
             seed = first_seed + i
             obs, info = env.reset(seed=seed)
+            poses = [info["pose"].as_array()]
             total, steps, done = 0.0, 0, False
             while not done:
                 action, _ = model.predict(obs, deterministic=deterministic)
                 obs, reward, terminated, truncated, info = env.step(action)
+                poses.append(info["pose"].as_array())
                 total += float(reward)
                 steps += 1
                 done = terminated or truncated
+            world = env.unwrapped.world
+            summary.trajectories.append(
+                {
+                    "seed": seed,
+                    "poses": np.asarray(poses),
+                    "circles": np.asarray(world.map.circles),
+                    "boxes": np.asarray(world.map.boxes),
+                    "bounds": world.map.bounds,
+                    "goal": world.goal.as_array(),
+                    "footprint": env.unwrapped._footprint,
+                }
+            )
             summary.rows.append(
                 {
                     "seed": seed,

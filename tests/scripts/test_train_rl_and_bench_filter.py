@@ -35,7 +35,7 @@ def test_train_rl_reports_both_arms_side_by_side(tmp_path):
     filtered = rows[0]
     assert filtered["train_collisions"] == 0 and filtered["eval_collisions"] == 0 and filtered["eval_uncertified"] == 0
     run_dir = tmp_path / "t"
-    for name in ("report.md", "summary.csv", "report.csv", "learning_curves.png"):
+    for name in ("report.md", "summary.csv", "report.csv", "learning_curves.png", "eval_trajectories.png"):
         assert (run_dir / name).stat().st_size > 0, name
     with open(run_dir / "report.csv") as f:
         eval_rows = list(csv.DictReader(f))
