@@ -26,7 +26,7 @@ from envs.robots import densify
 from sos_safety import Pose2D
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_utils import markdown_table  # noqa: E402
+from report_utils import markdown_table, publish  # noqa: E402
 
 
 def _free_poses(env, rng, n, lateral):
@@ -149,11 +149,7 @@ def main(argv: list[str] | None = None) -> str:
             "",
         ]
     )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_envs.md").write_text(report)
-    print(report)
-    print(f"report: {out / 'bench_envs.md'}")
+    publish(args.out, "bench_envs.md", report)
     return report
 
 

@@ -30,7 +30,7 @@ from sos_safety import ActionCertifier, SafeTwistController
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_solver import machine  # noqa: E402
-from report_utils import markdown_table  # noqa: E402
+from report_utils import markdown_table, publish  # noqa: E402
 
 PROPOSALS = ("tracker", "into nearest face", "random", "project always")
 
@@ -123,11 +123,7 @@ def main(argv: list[str] | None = None) -> str:
         f"Machine: {machine()}\n\n{markdown_table(rows)}\n\n"
         "'projected %': share of steps where the filter changed the proposal (it ran the SOS program).\n"
     )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_filter.md").write_text(text)
-    print(text)
-    print(f"report: {out / 'bench_filter.md'}")
+    publish(args.out, "bench_filter.md", text)
     return text
 
 

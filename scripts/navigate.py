@@ -12,7 +12,6 @@ table. Every run is an independent process-level job (``--workers``).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import multiprocessing as mp
 import sys
@@ -23,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_utils import plot_trajectories  # noqa: E402
+from report_utils import plot_trajectories, write_csv  # noqa: E402
 
 ENV_IDS = {"lturn": "SOSNav/LTurn-v0", "forest": "SOSNav/Forest-v0"}
 ROBOTS = ("rectangle", "triangle", "diamond", "hexagon", "ellipse")
@@ -155,15 +154,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     stem = args.name or f"navigate_{args.env}"
     rows = [_row(r) for r in results]
     command = "python scripts/navigate.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    (out / f"{stem}.md").write_text(_markdown(rows, f"SOS tracker, {ENV_IDS[args.env]}", command))
-    with open(out / f"{stem}.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    report = _markdown(rows, f"SOS tracker, {ENV_IDS[args.env]}", command)
+    (out / f"{stem}.md").write_text(report)
+    write_csv(out / f"{stem}.csv", rows)
     for r in results:
         r["label"] = f"{r['robot']} seed {r['seed']}"
     plot_trajectories(results, out / f"{stem}.png", args.footprint_every)
-    print(_markdown(rows, f"SOS tracker, {ENV_IDS[args.env]}", command))
+    print(report)
     print(f"report: {out / stem}.md (.csv, .png)")
     return rows
 

@@ -14,6 +14,16 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def publish(out_dir: str | Path, filename: str, text: str) -> Path:
+    """Write ``text`` to ``out_dir/filename`` (creating the folder), print it and where it went."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / filename).write_text(text)
+    print(text)
+    print(f"report: {out / filename}")
+    return out / filename
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
     """``rows`` as CSV with a header from the first row's keys."""
     with open(path, "w", newline="") as f:

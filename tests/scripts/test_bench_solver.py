@@ -1,13 +1,8 @@
-import importlib.util
-from pathlib import Path
-
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "bench_solver.py"
+from . import load_script
 
 
 def test_bench_solver_writes_a_table(tmp_path):
-    spec = importlib.util.spec_from_file_location("bench_solver", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("bench_solver")
     out = tmp_path / "bench.md"
     assert mod.main(["--scenarios", "3", "--output", str(out)]) == 0
     text = out.read_text()

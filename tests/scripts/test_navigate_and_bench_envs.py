@@ -3,23 +3,13 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
-from pathlib import Path
 
 import pytest
 
-SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+from . import load_script
 
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-navigate = _load("navigate")
-bench_envs = _load("bench_envs")
+navigate = load_script("navigate")
+bench_envs = load_script("bench_envs")
 
 
 def test_navigate_writes_markdown_csv_and_figure(tmp_path):

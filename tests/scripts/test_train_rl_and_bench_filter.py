@@ -3,25 +3,15 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
-from pathlib import Path
 
 import pytest
 
 pytest.importorskip("stable_baselines3")
 
-SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+from . import load_script  # noqa: E402
 
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-train_rl = _load("train_rl")
-bench_filter = _load("bench_filter")
+train_rl = load_script("train_rl")
+bench_filter = load_script("bench_filter")
 
 
 def test_train_rl_reports_both_arms_side_by_side(tmp_path):
