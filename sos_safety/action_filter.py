@@ -143,13 +143,13 @@ class ActionCertifier:
 
     def _filter(self, region: Polytope, a: np.ndarray, t0: float) -> FilterResult:
         cfg = self.config
-        if self.pass_through:
-            start = certify(self.robot, region)
-            if start.contained:
-                cert = certify_twist(self.robot, region, a, cfg.dt, self._substeps)
-                if cert.contained and cert.margin >= cfg.margin:
-                    return self._result(a, a, True, "passed", t0, cert.margin, None)
-        sol = self.controller.solve(se2_exp(a, cfg.dt), region)
+        start = certify(self.robot, region)
+        if self.pass_through and start.contained:
+            cert = certify_twist(self.robot, region, a, cfg.dt, self._substeps)
+            if cert.contained and cert.margin >= cfg.margin:
+                return self._result(a, a, True, "passed", t0, cert.margin, None)
+        # The start is certified once per step: the program reuses it.
+        sol = self.controller._solve_from(se2_exp(a, cfg.dt), region, start, t0)
         status = "failed" if "error" in sol.extras else sol.status
         return self._result(sol.twist, a, sol.certified, status, t0, sol.margin, sol)
 

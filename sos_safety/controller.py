@@ -207,7 +207,11 @@ class SafeTwistController:
         reference = Pose2D.coerce(reference, "reference")
         if not isinstance(region, Polytope):
             raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
-        start = certify(self.robot, region)
+        return self._solve_from(reference, region, certify(self.robot, region), t0)
+
+    def _solve_from(self, reference: Pose2D, region: Polytope, start: Certificate, t0: float) -> Solution:
+        """:meth:`solve` after validation, given the start pose's certificate ``start`` (so that a
+        caller that has already certified the start, the safety filter, does not pay it twice)."""
         if not start.contained:
             return self._zero(reference, start, "unsafe_start", t0, {"start_margin": start.margin})
         try:

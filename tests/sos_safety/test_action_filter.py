@@ -558,7 +558,7 @@ def _raise(*args, **kwargs):
 def test_solver_exception_gives_a_certified_stop(monkeypatch, pass_through):
     robot = Polygon.rectangle()
     cert = ActionCertifier(robot, CONFIGS["env10hz"], pass_through=pass_through, low=LOW, high=HIGH)
-    monkeypatch.setattr(cert.controller, "solve", _raise)
+    monkeypatch.setattr(cert.controller, "_solve_from", _raise)
     unsafe = np.array([9.0, 0.0, 0.0])  # clipped to 0.5 m/s: 0.05 m into a face 0.02 m away
     tight = Polytope(np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1]]), np.array([0.335, 0.335, 0.5, 0.5]))
     res = cert(tight, unsafe)
@@ -586,7 +586,7 @@ def test_exception_inside_the_controllers_solver_is_reported_as_failed(monkeypat
 def test_failure_while_certifying_the_start_never_raises(monkeypatch):
     robot = Polygon.rectangle()
     cert = ActionCertifier(robot, CONFIGS["env10hz"])
-    monkeypatch.setattr(cert.controller, "solve", _raise)
+    monkeypatch.setattr(cert.controller, "_solve_from", _raise)
     monkeypatch.setattr(action_filter, "certify", _raise)
     res = cert(BOX, [0.3, 0.0, 0.5])
     assert res.status == "failed" and not res.certified and res.margin == -math.inf

@@ -359,7 +359,7 @@ def test_solver_failures_are_counted_and_answered_with_a_certified_stop(monkeypa
     def boom(*args, **kwargs):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(env.certifier.controller, "solve", boom)
+    monkeypatch.setattr(env.certifier.controller, "_solve_from", boom)
     counts = fresh_counts()
     statuses = []
     for k in range(30):
