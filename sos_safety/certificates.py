@@ -50,19 +50,20 @@ class QuadraticModule:
     """
 
     def __init__(self, shape: Shape):
-        factors = (Polynomial.constant(1.0, 2),) + tuple(shape.polynomials)
+        n = shape.dim
+        factors = (Polynomial.constant(1.0, n),) + tuple(shape.polynomials)
         half = shape.multiplier_half_degrees
         if len(half) != len(factors):
             raise ValueError("multiplier_half_degrees must have one entry per f_j plus sigma_0")
         degree = max(2 * d + f.degree for d, f in zip(half, factors, strict=True))
         self.degree = max(degree, 1)  # face polynomials are affine in x
-        self.coef_basis: list[Exponent] = monomial_exponents(2, self.degree)
+        self.coef_basis: list[Exponent] = monomial_exponents(n, self.degree)
         index = {e: i for i, e in enumerate(self.coef_basis)}
         rows, cols, vals = [], [], []
         self.blocks: list[tuple[int, int]] = []
         offset = 0
         for d, f in zip(half, factors, strict=True):
-            basis = monomial_exponents(2, d)
+            basis = monomial_exponents(n, d)
             side = len(basis)
             self.blocks.append((offset, side))
             for k, (r, c) in enumerate(svec_pairs(side)):
@@ -151,8 +152,14 @@ class SupportEvaluator:
 
     def __init__(self, shape: Shape, n_table: int = 1440):
         self.shape = shape
-        self._exact = shape.support(np.zeros((1, 2))) is not None
+        self._exact = shape.support(np.zeros((1, shape.dim))) is not None
         if self._exact:
+            return
+        if shape.dim == 3:
+            # No interpolation table on the sphere: each direction gets its own SOS bound (one
+            # batched program per call), exact to the solver's tolerance plus SOS_BOUND_PAD.
+            self._basis = QuadraticModule(shape).coef_basis
+            self._programs: dict[int, SOSUpperBound] = {}
             return
         basis = QuadraticModule(shape).coef_basis
         ix, iy = basis.index((1, 0)), basis.index((0, 1))
@@ -180,6 +187,8 @@ class SupportEvaluator:
         d = np.asarray(directions, dtype=float)
         if self._exact:
             return self.shape.support(d)
+        if self.shape.dim == 3:
+            return self._sos_bounds(d)
         phi = np.mod(np.arctan2(d[..., 1], d[..., 0]), 2.0 * np.pi)
         k = np.minimum((phi // self._step).astype(np.int64), self._table.size - 2)
         t = phi - k * self._step
@@ -188,6 +197,17 @@ class SupportEvaluator:
         alpha = norm * np.sin(self._step - t) / s
         beta = norm * np.sin(t) / s
         return alpha * self._table[k] + beta * self._table[k + 1]
+
+    def _sos_bounds(self, d: np.ndarray) -> np.ndarray:
+        flat = d.reshape(-1, 3)
+        k = flat.shape[0]
+        program = self._programs.get(k)
+        if program is None:
+            program = self._programs[k] = SOSUpperBound(self.shape, k)
+        coefs = np.zeros((k, len(self._basis)))
+        for j, e in enumerate(((1, 0, 0), (0, 1, 0), (0, 0, 1))):
+            coefs[:, self._basis.index(e)] = flat[:, j]
+        return program.solve(coefs).reshape(d.shape[:-1])
 
 
 def support_evaluator(shape: Shape) -> SupportEvaluator:

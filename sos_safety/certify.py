@@ -8,6 +8,13 @@ checked by code that shares nothing with the code that chose it.
 * :class:`~sos_safety.Ellipse`: the support function ``sqrt(a^2 d_1^2 + b^2 d_2^2)`` (exact).
 * general :class:`~sos_safety.SemialgebraicSet`: 2048 boundary samples; the reported margin
   is the sampled one minus the largest gap between consecutive samples (``resolution``).
+* in 3D, :class:`~sos_safety.Polyhedron` and :class:`~sos_safety.Box` by their vertices and
+  :class:`~sos_safety.Ellipsoid` and :class:`~sos_safety.EllipticCylinder` by their support
+  functions (all exact); a general
+  :class:`~sos_safety.SemialgebraicSet3D` by 8192 surface samples, minus their covering radius
+  measured against 4x denser probes (times 1.5), because ``a^T x`` is 1-Lipschitz.
+
+The robot, the region and the pose must all be planar or all 3D.
 
 ``margin`` is the smallest distance from the robot to a face, in metres (the region's rows are
 unit); ``contained`` is ``margin >= 0``.
@@ -20,10 +27,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Ellipse, Polygon, Polytope, Pose2D, SemialgebraicSet, Shape
+from .exceptions import GeometryError, InputError
+from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
+from .geometry3d import Ellipsoid, EllipticCylinder, Polyhedron, Pose3D
 from .kinematics import se2_exp
 
 IDENTITY = Pose2D(0.0, 0.0, 0.0)
+IDENTITY_3D = Pose3D()
 
 
 @dataclass(frozen=True)
@@ -42,36 +52,63 @@ class Certificate:
 
 def sampling_resolution(robot: Shape) -> float:
     """The error term :func:`certify` subtracts for ``robot`` (0 for exact checks)."""
-    if isinstance(robot, Polygon | Ellipse):
+    if isinstance(robot, Polygon | Ellipse | Polyhedron | Ellipsoid | EllipticCylinder):
         return 0.0
-    pts = _samples(robot)
-    return float(np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1).max())
+    cached = robot.__dict__.get("_sampling_resolution")
+    if cached is None:
+        pts = _samples(robot)
+        if robot.dim == 2:
+            cached = float(np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1).max())
+        else:
+            from scipy.spatial import cKDTree
+
+            gap, _ = cKDTree(pts).query(robot.boundary(4 * pts.shape[0]))
+            cached = 1.5 * float(gap.max())
+        robot.__dict__["_sampling_resolution"] = cached
+    return cached
 
 
 def _samples(robot: Shape) -> np.ndarray:
-    if isinstance(robot, SemialgebraicSet):
+    if hasattr(robot, "_boundary_samples"):
         return robot._boundary_samples
     return robot.boundary(2048)
 
 
-def face_slacks(robot: Shape, region: Polytope, pose: Pose2D) -> tuple[np.ndarray, str, float]:
+def face_slacks(robot: Shape, region: Polytope, pose: Pose2D | Pose3D) -> tuple[np.ndarray, str, float]:
     """``b_i - max_{x in A} a_i^T (R x + p)`` per face, the method used and its resolution."""
     R, p = pose.rotation, pose.translation
-    if isinstance(robot, Polygon):
+    if isinstance(robot, Polygon | Polyhedron):
         Z = robot.vertices @ R.T + p
         return (region.b[:, None] - region.A @ Z.T).min(axis=1), "vertices", 0.0
-    if isinstance(robot, Ellipse):
-        a, b = robot.semi_axes
+    if isinstance(robot, Ellipse | Ellipsoid):
         D = region.A @ R  # rows: (R^T a_i)^T
-        h = np.sqrt((a * D[:, 0]) ** 2 + (b * D[:, 1]) ** 2)
+        h = np.sqrt(((D * np.asarray(robot.semi_axes)) ** 2).sum(axis=1))
         return region.b - region.A @ p - h, "support_function", 0.0
+    if isinstance(robot, EllipticCylinder):
+        return region.b - region.A @ p - robot.support(region.A @ R), "support_function", 0.0
     Z = _samples(robot) @ R.T + p
     res = sampling_resolution(robot)
     return (region.b[:, None] - region.A @ Z.T).min(axis=1) - res, "boundary_sampling", res
 
 
-def certify(robot: Shape, region: Polytope, pose: Pose2D = IDENTITY) -> Certificate:
-    """Check that ``robot`` placed at ``pose`` (in the region's frame) lies inside ``region``."""
+def check_dimensions(robot: Shape, region: Polytope, pose: object | None = None) -> None:
+    """Raise a clear error when planar and 3D objects are mixed."""
+    if not isinstance(robot, Shape):
+        raise GeometryError(f"robot must be a sos_safety shape, got {type(robot).__name__}")
+    if not isinstance(region, Polytope):
+        raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
+    if region.dim != robot.dim:
+        raise InputError(f"the robot is {robot.dim}D but the region is {region.dim}D (A has {region.dim} columns)")
+    if pose is not None and isinstance(pose, Pose2D) != (robot.dim == 2):
+        raise InputError(f"the robot is {robot.dim}D but the pose is a {type(pose).__name__}")
+
+
+def certify(robot: Shape, region: Polytope, pose: Pose2D | Pose3D | None = None) -> Certificate:
+    """Check that ``robot`` placed at ``pose`` (in the region's frame; default the identity)
+    lies inside ``region``."""
+    check_dimensions(robot, region, pose)
+    if pose is None:
+        pose = IDENTITY if robot.dim == 2 else IDENTITY_3D
     slack, method, res = face_slacks(robot, region, pose)
     i = int(np.argmin(slack))
     margin = float(slack[i])

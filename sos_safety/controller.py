@@ -1,4 +1,4 @@
-"""The geometry-aware safe-twist controller (paper Sec. III) for planar robots.
+"""The geometry-aware safe-twist controller (paper Sec. III), planar and 3D.
 
 Problem (paper eq. add_safety_condition_qm), in the body frame at time t:
 
@@ -12,6 +12,12 @@ with ``e_p = p(u) - p_r`` and ``e_R = vec R(u) - vec R_r``. Methods (``Controlle
 * ``"moment"``: the paper's moment relaxation (eq. mom_relx) with flat-truncation extraction and
   the paper's fallback (:mod:`sos_safety.moment_relaxation`);
 * ``"auto"`` (default): the fastest exact one, ``"branch"``.
+
+A 3D robot (:class:`~sos_safety.Box`, :class:`~sos_safety.Polyhedron`,
+:class:`~sos_safety.Ellipsoid`, :class:`~sos_safety.SemialgebraicSet3D`) selects the SE(3) problem
+of :mod:`sos_safety.spatial` (twist in R^6, ``Q_p`` 3x3, ``Q_R`` 9x9): ``"auto"`` there is the
+six-variable moment relaxation with polishing, or, with ``motion="planar"``, the exact
+enumeration of the restricted screw variety.
 
 Every command is re-checked by :func:`sos_safety.certify` before it is returned; a command that
 fails the check is never returned as safe: the controller stops (zero twist) instead.
@@ -31,24 +37,28 @@ from .certificates import support_evaluator
 from .certify import Certificate, certify, certify_screw_motion
 from .exceptions import ConfigError, GeometryError, InputError
 from .geometry import Polytope, Pose2D, Shape
+from .geometry3d import Pose3D
 from .kinematics import SCREW_W_VALUES, screw_pose, screw_to_twist
+from .kinematics3d import screw_pose3, screw_to_twist3
 from .moment_relaxation import MomentProgram, lowest_order
 from .qp2d import solve_qp2
 
 logger = logging.getLogger(__name__)
 
 METHODS = ("auto", "branch", "moment")
+MOTIONS = ("spatial", "planar")
 #: Statuses of :class:`Solution`.
 STATUSES = ("optimal", "fallback", "stopped", "unsafe_start")
 
 
-def _psd_matrix(name: str, value: object, n: int) -> np.ndarray:
+def _psd_matrix(name: str, value: object, sizes: tuple[int, ...]) -> np.ndarray:
     try:
         M = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{name} must be a numeric {n}x{n} matrix") from exc
-    if M.shape != (n, n):
-        raise ConfigError(f"{name} must have shape ({n}, {n}), got {M.shape}")
+        raise ConfigError(f"{name} must be a numeric matrix of size {' or '.join(f'{n}x{n}' for n in sizes)}") from exc
+    if M.ndim != 2 or M.shape[0] != M.shape[1] or M.shape[0] not in sizes:
+        want = " or ".join(f"({n}, {n})" for n in sizes)
+        raise ConfigError(f"{name} must have shape {want}, got {M.shape}")
     if not np.all(np.isfinite(M)):
         raise ConfigError(f"{name} contains NaN or inf")
     if not np.allclose(M, M.T, atol=1e-12 * max(1.0, np.abs(M).max())):
@@ -68,8 +78,9 @@ class ControllerConfig:
         dt: control period ``Delta t`` in seconds.
         omega_max: yaw rate of rotating commands, rad/s; ``theta = omega_max * dt``.
         v_max: largest linear speed, m/s; ``v_limit = v_max / omega_max``.
-        Q_p: 2x2 PSD weight of the position error (paper: diag(5, 2)).
-        Q_R: 4x4 PSD weight of the error of column-major ``vec R`` (paper: 0.1 I).
+        Q_p: PSD weight of the position error: 2x2 for planar robots (paper: diag(5, 2)), 3x3
+            for 3D robots (:meth:`spatial` defaults to diag(5, 2, 2)).
+        Q_R: PSD weight of the error of column-major ``vec R``: 4x4 planar, 9x9 in 3D (0.1 I).
         method: ``"auto"``, ``"branch"`` or ``"moment"`` (see the module docstring).
         moment_order: relaxation order ``l`` of the moment method (default ``l_0``).
         reduce_radical: moment method works modulo ``w^3 = w`` (smaller and equivalent).
@@ -88,6 +99,8 @@ class ControllerConfig:
             Off by default so that the default solves the paper's problem exactly.
         sweep_substeps: number of poses along the step at which containment is imposed.
         rank_tol: relative eigenvalue threshold of the numerical rank (flat truncation).
+        motion: 3D robots only: ``"spatial"`` (any twist in R^6) or ``"planar"`` (``omega_hat``
+            along z and ``v_z = 0``: a ground robot with a 3D body in a 3D free polyhedron).
     """
 
     dt: float = 0.1
@@ -103,6 +116,14 @@ class ControllerConfig:
     certify_sweep: bool = False
     sweep_substeps: int = 1
     rank_tol: float = 1e-4
+    motion: str = "spatial"
+
+    @classmethod
+    def spatial(cls, **kwargs) -> ControllerConfig:
+        """Defaults for a 3D robot: ``Q_p = diag(5, 2, 2)``, ``Q_R = 0.1 I_9``."""
+        kwargs.setdefault("Q_p", np.diag([5.0, 2.0, 2.0]))
+        kwargs.setdefault("Q_R", 0.1 * np.eye(9))
+        return cls(**kwargs)
 
     def __post_init__(self) -> None:
         for name in ("dt", "omega_max", "v_max"):
@@ -113,8 +134,18 @@ class ControllerConfig:
             raise ConfigError(
                 "ControllerConfig: omega_max * dt must be below pi (one step turns less than half a turn)"
             )
-        object.__setattr__(self, "Q_p", _psd_matrix("ControllerConfig.Q_p", self.Q_p, 2))
-        object.__setattr__(self, "Q_R", _psd_matrix("ControllerConfig.Q_R", self.Q_R, 4))
+        object.__setattr__(self, "Q_p", _psd_matrix("ControllerConfig.Q_p", self.Q_p, (2, 3)))
+        n = self.Q_p.shape[0]
+        object.__setattr__(self, "Q_R", _psd_matrix("ControllerConfig.Q_R", self.Q_R, (4, 9)))
+        if self.Q_R.shape[0] != n * n:
+            raise ConfigError(
+                f"ControllerConfig: Q_p is {n}x{n} ({'planar' if n == 2 else '3D'}) so Q_R must be "
+                f"{n * n}x{n * n} (vec R of a {n}x{n} rotation), got {self.Q_R.shape}"
+            )
+        if self.motion not in MOTIONS:
+            raise ConfigError(f"ControllerConfig.motion must be one of {MOTIONS}, got {self.motion!r}")
+        if n == 3 and self.certify_sweep:
+            raise ConfigError("ControllerConfig.certify_sweep is implemented for planar robots only")
         if self.method not in METHODS:
             raise ConfigError(f"ControllerConfig.method must be one of {METHODS}, got {self.method!r}")
         l0 = lowest_order(self.reduce_radical)
@@ -126,6 +157,11 @@ class ControllerConfig:
             raise ConfigError("ControllerConfig.sweep_substeps must be a positive integer")
         if not (0 < self.rank_tol < 1):
             raise ConfigError("ControllerConfig.rank_tol must be in (0, 1)")
+
+    @property
+    def dim(self) -> int:
+        """2 for planar robots, 3 for 3D robots (read off ``Q_p``)."""
+        return self.Q_p.shape[0]
 
     @property
     def theta(self) -> float:
@@ -143,8 +179,9 @@ class Solution:
     """What :meth:`SafeTwistController.solve` returns.
 
     Attributes:
-        twist: body twist ``(v_x, v_y, omega_z)``, m/s and rad/s.
-        pose: pose reached after ``dt``, in the body frame at time t.
+        twist: body twist ``(v_x, v_y, omega_z)``, m/s and rad/s; in 3D the paper's
+            ``V = (omega_x, omega_y, omega_z, v_x, v_y, v_z)``.
+        pose: pose reached after ``dt``, in the body frame at time t (Pose2D or Pose3D).
         cost: ``J`` at the returned command.
         certified: the independent geometric check passed (:func:`sos_safety.certify`).
         status: ``"optimal"`` (global optimum of the certified problem), ``"fallback"`` (the
@@ -152,19 +189,20 @@ class Solution:
             the region now) or ``"unsafe_start"`` (the robot is not in the region now: zero
             twist, ``certified`` False).
         solve_time: wall time of :meth:`~SafeTwistController.solve`, seconds.
-        w, v_hat: the screw axis ``u = (w, v_hat)``.
+        w, v_hat: the screw axis ``u = (w, v_hat)``; in 3D ``w`` is ``omega_hat`` (3,), zero or
+            unit, and ``v_hat`` has three entries.
         margin: certification margin in metres (distance to the nearest face).
         method: the method that produced the command.
         extras: method-specific diagnostics (branch costs, relaxation bound, ranks...).
     """
 
     twist: np.ndarray
-    pose: Pose2D
+    pose: Pose2D | Pose3D
     cost: float
     certified: bool
     status: str
     solve_time: float
-    w: int
+    w: int | np.ndarray
     v_hat: np.ndarray
     margin: float
     method: str
@@ -177,7 +215,8 @@ class Solution:
 
 
 class SafeTwistController:
-    """Certified safe twist for a planar robot shape inside a convex free region.
+    """Certified safe twist for a robot shape inside a convex free region, planar or 3D (chosen
+    by the shape's dimension).
 
     Build once per robot and configuration (programs are compiled lazily and cached by number
     of faces), then call :meth:`solve` every control step.
@@ -185,35 +224,74 @@ class SafeTwistController:
 
     def __init__(self, robot: Shape, config: ControllerConfig | None = None):
         if not isinstance(robot, Shape):
-            raise GeometryError(f"robot must be a sos_safety shape (Polygon, Ellipse, ...), got {type(robot).__name__}")
+            raise GeometryError(
+                f"robot must be a sos_safety shape (Polygon, Ellipse, Box, Ellipsoid, ...), got {type(robot).__name__}"
+            )
         if config is None:
-            config = ControllerConfig()
+            config = ControllerConfig() if robot.dim == 2 else ControllerConfig.spatial()
         if not isinstance(config, ControllerConfig):
             raise ConfigError(f"config must be a ControllerConfig, got {type(config).__name__}")
+        if config.dim != robot.dim:
+            raise ConfigError(
+                f"the robot is {robot.dim}D but the config's Q_p is {config.dim}x{config.dim}: "
+                + (
+                    "use ControllerConfig.spatial(...) or give Q_p 3x3 and Q_R 9x9"
+                    if robot.dim == 3
+                    else "give Q_p 2x2 and Q_R 4x4"
+                )
+            )
         self.robot, self.config = robot, config
         self.support = support_evaluator(robot)
-        self.branches = ScrewBranches(robot, config, self.support)
-        self._moment_programs: dict[int, MomentProgram] = {}
         self._substeps = config.sweep_substeps if config.certify_sweep else None
+        self._moment_programs: dict[int, MomentProgram] = {}
+        if robot.dim == 3:
+            if config.method == "branch" and config.motion == "spatial":
+                raise ConfigError(
+                    'method "branch" needs a finite screw variety: use "moment"/"auto" in 3D, or motion="planar"'
+                )
+            from .spatial import SpatialSolver  # the 3D path pulls in scipy.optimize
+
+            self.spatial: SpatialSolver | None = SpatialSolver(robot, config, self.support)
+        else:
+            self.spatial = None
+            self.branches = ScrewBranches(robot, config, self.support)
+
+    @property
+    def dim(self) -> int:
+        return self.robot.dim
 
     @property
     def method(self) -> str:
+        if self.dim == 3 and self.config.motion == "planar":
+            return "branch" if self.config.method in ("auto", "branch") else "moment"
+        if self.dim == 3:
+            return "moment"
         return "branch" if self.config.method == "auto" else self.config.method
 
     # ------------------------------------------------------------------------------------------
-    def solve(self, reference: Pose2D, region: Polytope) -> Solution:
-        """Certified twist that tracks ``reference`` (body frame) inside ``region`` (body frame)."""
+    def solve(self, reference: Pose2D | Pose3D, region: Polytope) -> Solution:
+        """Certified twist that tracks ``reference`` (body frame) inside ``region`` (body frame).
+
+        Planar robots take a :class:`Pose2D` (or ``(x, y, yaw)``) and a region with ``A`` of
+        shape ``(m, 2)``; 3D robots a :class:`~sos_safety.Pose3D` (or 4x4 transform) and ``A``
+        of shape ``(m, 3)``. Mixing them raises :class:`InputError`.
+        """
         t0 = time.perf_counter()
-        reference = Pose2D.coerce(reference, "reference")
+        if self.dim == 2:
+            reference = Pose2D.coerce(reference, "reference")
+        else:
+            reference = Pose3D.coerce(reference, "reference")
         if not isinstance(region, Polytope):
             raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
         return self._solve_from(reference, region, certify(self.robot, region), t0)
 
-    def _solve_from(self, reference: Pose2D, region: Polytope, start: Certificate, t0: float) -> Solution:
+    def _solve_from(self, reference, region: Polytope, start: Certificate, t0: float) -> Solution:
         """:meth:`solve` after validation, given the start pose's certificate ``start`` (so that a
         caller that has already certified the start, the safety filter, does not pay it twice)."""
         if not start.contained:
             return self._zero(reference, start, "unsafe_start", t0, {"start_margin": start.margin})
+        if self.spatial is not None:
+            return self._solve_spatial(reference, region, start, t0)
         try:
             if self.method == "branch":
                 w, v, status, extras = self._solve_branch(reference, region)
@@ -231,9 +309,27 @@ class SafeTwistController:
             return self._zero(reference, start, "stopped", t0, extras)
         return self._make(w, v, reference, cert, status, t0, extras)
 
-    def cost(self, w: int, v_hat: np.ndarray, reference: Pose2D) -> float:
+    def _solve_spatial(self, reference: Pose3D, region: Polytope, start: Certificate, t0: float) -> Solution:
+        try:
+            w, v, status, extras = self.spatial.solve(reference, region, use_relaxation=self.method == "moment")
+        except Exception:  # never let a solver failure escape into the control loop
+            logger.exception("3D solver raised; stopping")
+            return self._zero(reference, start, "stopped", t0, {"error": "solver raised"})
+        if status == "stopped":
+            return self._zero(reference, start, "stopped", t0, extras)
+        cert = certify(self.robot, region, screw_pose3(w, v, self.config.theta))
+        if not cert.contained:
+            logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
+            extras["rejected_margin"] = cert.margin
+            return self._zero(reference, start, "stopped", t0, extras)
+        return self._make(w, v, reference, cert, status, t0, extras)
+
+    def cost(self, w, v_hat: np.ndarray, reference) -> float:
         """``J(u)`` evaluated exactly."""
-        pose = screw_pose(w, v_hat, self.config.theta)
+        if self.dim == 3:
+            pose = screw_pose3(w, v_hat, self.config.theta)
+        else:
+            pose = screw_pose(w, v_hat, self.config.theta)
         e_p = pose.translation - reference.translation
         e_R = (pose.rotation - reference.rotation).reshape(-1, order="F")
         return float(e_p @ self.config.Q_p @ e_p + e_R @ self.config.Q_R @ e_R)
@@ -326,14 +422,22 @@ class SafeTwistController:
 
     def _make(self, w, v, reference, cert: Certificate, status, t0, extras) -> Solution:
         v = np.asarray(v, dtype=float)
+        if self.dim == 3:
+            w = np.asarray(w, dtype=float)
+            twist = screw_to_twist3(w, v, self.config.omega_max)
+            pose = screw_pose3(w, v, self.config.theta)
+        else:
+            w = int(w)
+            twist = screw_to_twist(w, v, self.config.omega_max)
+            pose = screw_pose(w, v, self.config.theta)
         return Solution(
-            twist=screw_to_twist(w, v, self.config.omega_max),
-            pose=screw_pose(w, v, self.config.theta),
+            twist=twist,
+            pose=pose,
             cost=self.cost(w, v, reference),
             certified=bool(cert.contained),
             status=status,
             solve_time=time.perf_counter() - t0,
-            w=int(w),
+            w=w,
             v_hat=v,
             margin=cert.margin,
             method=self.method,
@@ -341,4 +445,6 @@ class SafeTwistController:
         )
 
     def _zero(self, reference, start: Certificate, status, t0, extras) -> Solution:
+        if self.dim == 3:
+            return self._make(np.zeros(3), np.zeros(3), reference, start, status, t0, extras)
         return self._make(0, np.zeros(2), reference, start, status, t0, extras)

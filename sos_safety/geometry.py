@@ -486,8 +486,8 @@ class Polytope:
 
     def __init__(self, A: np.ndarray, b: np.ndarray):
         A = _as_matrix("Polytope A", A)
-        if A.shape[1] != 2:
-            raise GeometryError(f"Polytope A must have shape (m, 2) for a planar region, got {A.shape}")
+        if A.shape[1] not in (2, 3):
+            raise GeometryError(f"Polytope A must have shape (m, 2) (planar) or (m, 3) (3D), got {A.shape}")
         try:
             b = np.asarray(b, dtype=float).reshape(-1)
         except (TypeError, ValueError) as exc:
@@ -497,8 +497,13 @@ class Polytope:
         if not np.all(np.isfinite(b)):
             raise GeometryError("Polytope b contains NaN or inf")
         A, b = _normalize_halfplanes(A, b, "region")
-        _check_bounded(A, "region")
-        self._vertices = halfplane_vertices(A, b, "region")
+        if A.shape[1] == 2:
+            _check_bounded(A, "region")
+            self._vertices = halfplane_vertices(A, b, "region")
+        else:
+            from .geometry3d import check_polyhedron  # local import: geometry3d builds on this module
+
+            self._vertices = check_polyhedron(A, b, "region")
         self.A, self.b = A, b
         self.A.setflags(write=False)
         self.b.setflags(write=False)
@@ -519,15 +524,31 @@ class Polytope:
         return self.A.shape[0]
 
     @property
+    def dim(self) -> int:
+        """2 for a planar region, 3 for a polyhedron."""
+        return self.A.shape[1]
+
+    @property
     def vertices(self) -> np.ndarray:
         if self._vertices is None:
-            self._vertices = halfplane_vertices(self.A, self.b, "region")
+            if self.dim == 2:
+                self._vertices = halfplane_vertices(self.A, self.b, "region")
+            else:
+                from .geometry3d import check_polyhedron
+
+                self._vertices = check_polyhedron(self.A, self.b, "region")
         return self._vertices
 
     @classmethod
     def from_vertices(cls, vertices: np.ndarray) -> Polytope:
-        """The convex polygon with these vertices (boundary order)."""
-        poly = Polygon(vertices)
+        """The convex polygon (boundary order) or polyhedron (``(n, 3)``) with these vertices."""
+        V = np.asarray(vertices, dtype=float)
+        if V.ndim == 2 and V.shape[1] == 3:
+            from .geometry3d import Polyhedron
+
+            poly = Polyhedron(V)
+        else:
+            poly = Polygon(vertices)
         return cls(poly.normals, poly.offsets)
 
     def contains(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray:
@@ -538,9 +559,12 @@ class Polytope:
         """``{x : A x <= b - margin}`` (raises if nothing is left)."""
         return Polytope(self.A, self.b - float(margin))
 
-    def transform(self, pose: Pose2D) -> Polytope:
-        """This region, given in frame ``{f}``, expressed in the frame of ``pose`` (a pose in ``{f}``)."""
+    def transform(self, pose) -> Polytope:
+        """This region, given in frame ``{f}``, expressed in the frame of ``pose`` (a pose in ``{f}``:
+        a :class:`Pose2D` for a planar region, a :class:`~sos_safety.Pose3D` in 3D)."""
         R, p = pose.rotation, pose.translation
+        if R.shape[0] != self.dim:
+            raise InputError(f"a {R.shape[0]}D pose cannot move a {self.dim}D region")
         return Polytope._trusted(self.A @ R, self.b - self.A @ p)  # a rigid motion keeps it valid
 
     def __eq__(self, other: object) -> bool:
@@ -552,4 +576,4 @@ class Polytope:
     __hash__ = None
 
     def __repr__(self) -> str:
-        return f"Polytope(n_faces={self.n_faces})"
+        return f"Polytope(n_faces={self.n_faces}, dim={self.dim})"

@@ -161,6 +161,8 @@ class CompiledProgram:
         self.cones = cones
         self.P = sp.csc_matrix((n_vars, n_vars))
         self._solver: clarabel.DefaultSolver | None = None
+        #: Clarabel settings applied on top of :meth:`settings` (set before the first solve).
+        self.settings_overrides: dict = {}
 
     def a_data(self, params: np.ndarray | None) -> np.ndarray:
         if params is None or self.S.nnz == 0:
@@ -185,7 +187,7 @@ class CompiledProgram:
         data = self.a_data(params)
         if self._solver is None:
             A = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n_rows, self.n_vars))
-            self._solver = clarabel.DefaultSolver(self.P, q, A, b, self.cones, self.settings())
+            self._solver = clarabel.DefaultSolver(self.P, q, A, b, self.cones, self.settings(**self.settings_overrides))
         else:
             self._solver.update(q=q, b=b, A=data)
         sol = self._solver.solve()

@@ -69,3 +69,44 @@ def exact_optimum(robot, region, reference, config) -> float:
         if prob.status in ("optimal", "optimal_inaccurate"):
             best = min(best, float(prob.value))
     return best
+
+
+# ----------------------------------------------------------------------------------------------
+# 3D
+# ----------------------------------------------------------------------------------------------
+def se3_step(omega_hat: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, M)`` with ``p = M v_hat`` after holding the twist ``(omega_hat, v_hat)`` for the time
+    ``theta``, from scipy's matrix exponential (``M`` by the exponential's linearity in ``v``)."""
+    from scipy.linalg import expm
+
+    w = np.asarray(omega_hat, dtype=float)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    M = np.zeros((3, 3))
+    for j in range(3):
+        T = np.zeros((4, 4))
+        T[:3, :3], T[j, 3] = K, 1.0
+        M[:, j] = expm(T * theta)[:3, 3]
+    return expm(K * theta), M
+
+
+def fixed_axis_optimum_3d(robot, region, reference, config, omega_hat) -> float:
+    """The certified problem with ``omega_hat`` fixed, by cvxpy: vertices for polyhedra, the
+    support function for ellipsoids; ``inf`` when infeasible."""
+    from sos_safety import Ellipsoid, Polyhedron
+
+    R, M = se3_step(omega_hat, config.theta)
+    v = cp.Variable(3)
+    cons = [cp.norm(v) <= config.v_limit]
+    D = region.A @ R
+    if isinstance(robot, Polyhedron):
+        h = (D @ robot.vertices.T).max(axis=1)
+    elif isinstance(robot, Ellipsoid):
+        h = np.sqrt(((D * np.asarray(robot.semi_axes)) ** 2).sum(axis=1))
+    else:
+        raise TypeError(type(robot))
+    cons.append((region.A @ M) @ v + h <= region.b - config.margin)
+    e_R = (R - reference.rotation).reshape(-1, order="F")
+    J = cp.quad_form(M @ v - reference.position, cp.psd_wrap(config.Q_p)) + float(e_R @ config.Q_R @ e_R)
+    prob = cp.Problem(cp.Minimize(J), cons)
+    prob.solve(solver=cp.CLARABEL)
+    return float(prob.value) if prob.status in ("optimal", "optimal_inaccurate") else math.inf

@@ -1,0 +1,315 @@
+"""The 3D controller: the certified tracking problem over ``u = (omega_hat, v_hat) in R^6``.
+
+With ``omega_hat`` fixed the problem is convex in ``v_hat`` (``R`` is constant, ``p = M v_hat``
+linear, each face certificate the linear inequality ``a_i^T M v <= b_i - h(R^T a_i)`` with ``h``
+the quadratic-module support bound, and the ball ``|v| <= v_limit``), so everything reduces to
+choosing ``omega_hat`` on the screw variety ``{0} u S^2``:
+
+* planar motion (``ControllerConfig.motion = "planar"``): the variety is ``{0, +e_z, -e_z}``,
+  finite, and the three convex programs (exact 2-D QPs) give the global optimum, as in the
+  planar controller;
+* spatial motion: the moment relaxation (:mod:`sos_safety.spatial_relaxation`) gives a lower
+  bound and candidate axes (its first moment and the leading eigenvectors of
+  ``L(omega omega^T)``); each candidate, the reference's own rotation axis, the coordinate axes
+  and ``omega_hat = 0`` are evaluated exactly, the best sphere candidates are polished by SLSQP
+  on ``(omega_hat, v_hat)``, and the polished axis gets its exact convex program. The result is
+  ``"optimal"`` when its cost meets the relaxation bound (a certificate of global optimality),
+  ``"fallback"`` otherwise (certified safe, optimality not certified). If the relaxation fails,
+  the candidates still give a certified command (the paper's fallback in spirit).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import minimize
+
+from .certificates import SupportEvaluator
+from .certify import sampling_resolution
+from .geometry import Polytope, Shape
+from .geometry3d import Ellipsoid, Polyhedron, Pose3D
+from .kinematics3d import hat, screw_rotation3, screw_translation_matrix3
+from .qp2d import solve_qp2
+from .spatial_relaxation import SpatialMomentProgram
+
+logger = logging.getLogger(__name__)
+
+#: Face bounds are tightened by this much in the convex programs so that interior-point
+#: solutions stay strictly inside (the planar controller's FEASIBILITY_SHRINK, scaled up to
+#: interior-point accuracy).
+QP_SHRINK = 1e-8
+#: Clearance (m) the SLSQP polish keeps from every face (see SpatialSolver._polish).
+POLISH_BACKOFF = 1e-6
+#: The command is "optimal" when its cost is within this of the relaxation bound.
+GAP_ABS, GAP_REL = 1e-6, 1e-5
+
+
+def _kkt_settings() -> dict:
+    """Clarabel's supernodal ``faer`` factorization, 3-4x faster than QDLDL on the dense blocks
+    of these PSD cones (one thread: the second core is worth less than its overhead here);
+    QDLDL where the build lacks faer."""
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.direct_solve_method = "faer"
+    try:
+        clarabel.DefaultSolver(
+            sp.csc_matrix((1, 1)),
+            np.zeros(1),
+            sp.csc_matrix(np.ones((1, 1))),
+            np.ones(1),
+            [clarabel.NonnegativeConeT(1)],
+            st,
+        )
+    except BaseException:  # noqa: BLE001 - the Rust side raises a PanicException for unknown methods
+        logger.info("clarabel has no faer backend here; using qdldl")
+        return {}
+    return {"direct_solve_method": "faer", "max_threads": 1}
+
+
+KKT_SETTINGS = _kkt_settings()
+
+
+@dataclass
+class AxisResult:
+    omega: np.ndarray
+    v_hat: np.ndarray | None
+    cost: float
+
+
+class SpatialSolver:
+    """Solves the 3D problem for one robot and configuration (built by SafeTwistController)."""
+
+    def __init__(self, robot: Shape, config, support: SupportEvaluator):
+        self.robot, self.config, self.support = robot, config, support
+        self.planar = config.motion == "planar"
+        self.margin = config.margin + sampling_resolution(robot)
+        self._programs: dict[int, SpatialMomentProgram] = {}
+        if isinstance(robot, Polyhedron):
+            self._polish_points = robot.vertices
+        elif isinstance(robot, Ellipsoid):
+            self._polish_points = None
+        else:  # polishing only proposes an axis; the exact program then uses the SOS bound
+            self._polish_points = robot.boundary(512)
+
+    # ------------------------------------------------------------------------------------------
+    def program(self, n_faces: int) -> SpatialMomentProgram:
+        prog = self._programs.get(n_faces)
+        if prog is None:
+            prog = self._programs[n_faces] = SpatialMomentProgram(
+                self.robot, self.config, n_faces, self.margin, self.planar
+            )
+            prog.program.settings_overrides = KKT_SETTINGS
+        return prog
+
+    def solve(self, reference: Pose3D, region: Polytope, use_relaxation: bool):
+        """``(omega_hat, v_hat, status, extras)``; ``status`` ``"stopped"`` when nothing moving
+        is certified."""
+        extras: dict = {}
+        sol = None
+        if use_relaxation:
+            sol = self.program(region.n_faces).solve(reference, region)
+            extras.update(
+                relaxation_bound=sol.bound,
+                rank=sol.rank,
+                solver_status=sol.status,
+                solver_time=sol.solver_time,
+                iterations=sol.iterations,
+            )
+        results = [self.solve_axis(w, reference, region) for w in self.candidates(reference, sol)]
+        if not self.planar:
+            # Polish from the relaxation's own point (its axis may sit a hair outside the
+            # certified set when faces are tight, so its program can be infeasible) and from
+            # the two best feasible axes.
+            starts = sorted((r for r in results if r.v_hat is not None and r.omega.any()), key=lambda r: r.cost)[:2]
+            atom = self._relaxation_point(sol)
+            if atom is not None:
+                starts.insert(0, atom)
+            for r in starts:
+                polished = self._polish(r, reference, region)
+                if polished is not None:
+                    results.append(polished)
+        feasible = [r for r in results if r.v_hat is not None]
+        extras["candidates"] = len(results)
+        if not feasible:
+            return np.zeros(3), np.zeros(3), "stopped", extras
+        best = min(feasible, key=lambda r: r.cost)
+        if self.planar:
+            status = "optimal"  # the whole (finite) variety was enumerated
+        else:
+            bound = sol.bound if sol is not None else math.nan
+            gap = best.cost - bound
+            extras["gap"] = gap
+            status = "optimal" if gap <= GAP_ABS + GAP_REL * abs(best.cost) else "fallback"
+        return best.omega, best.v_hat, status, extras
+
+    def candidates(self, reference: Pose3D, sol) -> list[np.ndarray]:
+        if self.planar:
+            return [np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0])]
+        out = [np.zeros(3)]
+        if sol is not None and np.all(np.isfinite(sol.omega)):
+            if np.linalg.norm(sol.omega) > 1e-6:
+                out.append(sol.omega)
+            evals, evecs = np.linalg.eigh(0.5 * (sol.second + sol.second.T))
+            for k in (2, 1):
+                if evals[k] > 1e-6:
+                    out += [evecs[:, k], -evecs[:, k]]
+        axis = rotation_axis(reference.rotation)
+        if axis is not None:
+            out.append(axis)
+        out += list(np.eye(3)) + list(-np.eye(3))
+        unique: list[np.ndarray] = []
+        for w in out:
+            n = np.linalg.norm(w)
+            w = w / n if n > 0 else w
+            if not any(np.allclose(w, u, atol=1e-9) for u in unique):
+                unique.append(w)
+        return unique
+
+    def _relaxation_point(self, sol) -> AxisResult | None:
+        """``(omega_bar / |omega_bar|, N(omega_bar) p_bar)`` from the relaxation's first moments."""
+        if sol is None or not np.all(np.isfinite(sol.omega)) or not np.all(np.isfinite(sol.p)):
+            return None
+        n = float(np.linalg.norm(sol.omega))
+        if n < 0.5:
+            return None
+        w = sol.omega / n
+        v = np.linalg.solve(screw_translation_matrix3(w, self.config.theta), sol.p)
+        return AxisResult(w, v, math.inf)
+
+    # ------------------------------------------------------------------------------------------
+    def axis_data(self, omega: np.ndarray, reference: Pose3D, region: Polytope):
+        """``(H, g, c, G, h)``: ``J = v^T H v + 2 g^T v + c``, certificates ``G v <= h``."""
+        theta = self.config.theta
+        R = screw_rotation3(omega, theta)
+        M = screw_translation_matrix3(omega, theta)
+        Q_p, Q_R = self.config.Q_p, self.config.Q_R
+        p_r = reference.position
+        e_R = (R - reference.rotation).reshape(-1, order="F")
+        QM = Q_p @ M
+        H, g = M.T @ QM, -(QM.T @ p_r)
+        c = float(p_r @ Q_p @ p_r + e_R @ Q_R @ e_R)
+        G = region.A @ M
+        h = region.b - self.margin - self.support(region.A @ R)
+        return H, g, c, G, h
+
+    def solve_axis(self, omega: np.ndarray, reference: Pose3D, region: Polytope) -> AxisResult:
+        """The exact convex program with ``omega_hat`` fixed."""
+        omega = np.asarray(omega, dtype=float)
+        H, g, c, G, h = self.axis_data(omega, reference, region)
+        vl = self.config.v_limit
+        if self.planar:
+            # v_z = 0: the planar controller's exact 2-D QP on (v_x, v_y).
+            from .branches import FEASIBILITY_SHRINK
+
+            v2, f = solve_qp2(H[:2, :2], g[:2], G[:, :2], h - FEASIBILITY_SHRINK, vl, 0.4 * FEASIBILITY_SHRINK)
+            if v2 is None:
+                return AxisResult(omega, None, math.inf)
+            v = np.array([v2[0], v2[1], 0.0])
+        else:
+            v = solve_qp3(H, g, G, h - QP_SHRINK, vl * (1.0 - QP_SHRINK))
+            if v is not None:
+                n = float(np.linalg.norm(v))
+                if n > vl:  # interior-point residual on the speed limit
+                    v *= vl / n
+            if v is None or np.any(G @ v > h):
+                return AxisResult(omega, None, math.inf)
+        return AxisResult(omega, v, float(v @ H @ v + 2.0 * g @ v + c))
+
+    def _polish(self, start: AxisResult, reference: Pose3D, region: Polytope) -> AxisResult | None:
+        """SLSQP on ``(omega_hat, v_hat)`` with ``|omega_hat| = 1`` from a sphere candidate; the
+        polished axis then gets its exact convex program.
+
+        The optimum often sits where the certified set of ``v_hat`` shrinks to a point (the
+        largest rotation that still fits), so the faces are pulled in by ``POLISH_BACKOFF``
+        (then 100x that): the polished axis keeps a sliver of certified set for its program."""
+        for backoff in (POLISH_BACKOFF, 100.0 * POLISH_BACKOFF):
+            w = self._slsqp(start, reference, region, backoff)
+            if w is None:
+                return None
+            result = self.solve_axis(w, reference, region)
+            if result.v_hat is not None:
+                return result
+        return None
+
+    def _slsqp(self, start: AxisResult, reference: Pose3D, region: Polytope, backoff: float) -> np.ndarray | None:
+        theta, vl = self.config.theta, self.config.v_limit
+        Q_p, Q_R = self.config.Q_p, self.config.Q_R
+        p_r, r_r = reference.position, reference.rotation.reshape(-1, order="F")
+        A, b = region.A, region.b - self.margin - backoff
+        s, cth = math.sin(theta), math.cos(theta)
+        pts = self._polish_points
+        E = np.asarray(self.robot.semi_axes) if pts is None else None
+
+        def pose(x):
+            K = hat(x[:3])
+            K2 = K @ K
+            R = np.eye(3) + s * K + (1 - cth) * K2
+            p = (theta * np.eye(3) + (1 - cth) * K + (theta - s) * K2) @ x[3:]
+            return R, p
+
+        def cost(x):
+            R, p = pose(x)
+            e_p, e_R = p - p_r, R.reshape(-1, order="F") - r_r
+            return float(e_p @ Q_p @ e_p + e_R @ Q_R @ e_R)
+
+        def slack(x):
+            R, p = pose(x)
+            if pts is None:
+                h = np.sqrt((((A @ R) * E) ** 2).sum(axis=1))
+            else:
+                h = (A @ R @ pts.T).max(axis=1)
+            return np.concatenate([b - A @ p - h, [vl * vl - x[3:] @ x[3:]]])
+
+        x0 = np.concatenate([start.omega, start.v_hat])
+        try:
+            res = minimize(
+                cost,
+                x0,
+                method="SLSQP",
+                constraints=[{"type": "eq", "fun": lambda x: x[:3] @ x[:3] - 1.0}, {"type": "ineq", "fun": slack}],
+                options={"maxiter": 60, "ftol": 1e-12},
+            )
+        except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - scipy numerical failure
+            return None
+        w = res.x[:3]
+        n = np.linalg.norm(w)
+        if not np.all(np.isfinite(res.x)) or n < 0.5:
+            return None
+        return w / n
+
+
+def rotation_axis(R: np.ndarray) -> np.ndarray | None:
+    """Unit axis ``k`` of ``R = exp(phi [k])`` with ``phi in (0, pi]``, or ``None`` for ``R = I``."""
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    n = np.linalg.norm(w)
+    if n > 1e-9:
+        return w / n
+    if np.trace(R) > 3.0 - 1e-9:
+        return None
+    # phi = pi: R = 2 k k^T - I.
+    k = np.linalg.eigh(0.5 * (R + R.T) + np.eye(3))[1][:, -1]
+    return k
+
+
+def solve_qp3(H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray, r: float) -> np.ndarray | None:
+    """``min v^T H v + 2 g^T v`` s.t. ``G v <= h``, ``|v| <= r`` in R^3 (Clarabel), or ``None``."""
+    m = G.shape[0]
+    P = sp.csc_matrix(np.triu(2.0 * H))
+    A = sp.csc_matrix(np.vstack([G, np.zeros((1, 3)), -np.eye(3)]))
+    bvec = np.concatenate([h, [r], np.zeros(3)])
+    st = clarabel.DefaultSettings()
+    st.verbose = False
+    st.presolve_enable = False
+    st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-10
+    solver = clarabel.DefaultSolver(
+        P, 2.0 * g, A, bvec, [clarabel.NonnegativeConeT(m), clarabel.SecondOrderConeT(4)], st
+    )
+    sol = solver.solve()
+    if str(sol.status) not in ("Solved", "AlmostSolved"):
+        return None
+    return np.asarray(sol.x)

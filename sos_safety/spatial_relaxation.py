@@ -1,0 +1,279 @@
+"""The moment relaxation of the 3D certified tracking problem, in six variables, on Clarabel.
+
+    min_y  L_y(J)   s.t.  y_0 = 1,  M_B[y] >= 0,  speed limit,
+                          L_y(C_i (x) z z^T) >= 0   for every face i
+
+over moments ``y`` taken modulo the real radical of the screw constraint
+(:mod:`sos_safety.screw_ideal`), so the screw equality holds identically.
+
+Change of variables that keeps it small. On the screw variety ``M(omega_hat)`` is invertible
+(singular values ``theta`` along the axis and ``2 sin(theta / 2)`` across it) and its inverse is
+a polynomial of degree 2 (:func:`inverse_translation_polynomials`), so the relaxation is posed in
+``(omega_hat, p)`` with ``p = M v_hat`` the translation itself and ``v_hat = N(omega_hat) p``. Then
+``J = (p - p_r)^T Q_p (p - p_r) + e_R^T Q_R e_R`` has no mixed monomials and the face
+certificates are affine in ``p``. The only coupling is the speed limit ``|N p| <= v_limit``,
+whose square reduces modulo the ideal to degree 2 in ``omega_hat`` (its normal form is
+``|p|^2 (|w|^2 / (4 sin^2(theta/2)) + (1 - |w|^2) / theta^2) + (w . p)^2 (1/theta^2 - 1/(4 sin^2(theta/2)))``).
+So the moment matrix is indexed by ``B = [omega]_2 + p + omega (x) p`` (22 rows, against 40
+for ``[omega]_2 (x) (1, v)`` in ``(omega_hat, v_hat)`` and 84 for the dense order-3 basis in six
+variables; Clarabel's cost grows with the cube of the PSD triangle size) and the localizing
+matrices by ``z = (1, omega)``. Every entry is a moment the moment matrix already holds.
+
+Face certificates, by the shape's quadratic module:
+
+* polyhedra (Farkas, exact): ``C_i = b_i - a_i^T (R s_k + p) >= 0`` for every vertex ``s_k``;
+* ellipsoids (S-lemma, exact): ``c_0 >= |E R^T a_i|`` with ``c_0 = b_i - a_i^T p``, as the PSD
+  arrow matrix ``C_i = [[c_0, e^T], [e, c_0 I]]``, ``e = E R^T a_i``;
+* general sets: ``L_y(c_{B_i}) in QM_2k[f]`` by Gram matrices (the paper's averaged form).
+
+The speed limit enters as ``L_y(v_limit^2 - |N p|^2) >= 0`` and the arrow matrix of
+``|N p| <= v_limit``. A PSD polynomial matrix times ``z z^T`` stays PSD on the variety, so every
+constraint is valid: the optimal value is a lower bound on the certified problem.
+:class:`SpatialMomentProgram` builds the structure once per (robot, config, number of faces);
+face normals and offsets enter as parameters, the reference and weights through the cost vector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .certificates import QuadraticModule
+from .geometry import Polytope, Shape
+from .geometry3d import Ellipsoid, Polyhedron, Pose3D
+from .kinematics3d import inverse_translation_polynomials, screw_polynomials3
+from .polynomials import Exponent, Polynomial, monomial_exponents
+from .program import CompiledProgram, ConicBuilder, svec_pairs, svec_scale
+from .screw_ideal import N_VARS, ScrewIdeal
+
+
+@dataclass
+class SpatialMomentSolution:
+    status: str  # Clarabel status
+    bound: float  # optimal value: a lower bound on the certified problem's J
+    omega: np.ndarray  # L_y(omega_hat)
+    p: np.ndarray  # L_y(p), the mean translation
+    second: np.ndarray  # L_y(omega_hat omega_hat^T), 3x3
+    rank: int  # numerical rank of M_B[y*]
+    solver_time: float
+    iterations: int
+
+
+def _unit(i: int) -> Exponent:
+    e = [0] * N_VARS
+    e[i] = 1
+    return tuple(e)
+
+
+def _add(a: Exponent, b: Exponent) -> Exponent:
+    return tuple(x + y for x, y in zip(a, b, strict=True))
+
+
+class SpatialMomentProgram:
+    """Compiled relaxation for one robot, configuration, motion mode and number of faces."""
+
+    def __init__(self, robot: Shape, config, n_faces: int, margin: float, planar: bool):
+        self.config, self.n_faces = config, n_faces
+        ideal = self.ideal = ScrewIdeal(planar)
+        self._index: dict[Exponent, int] = {}
+        omega_basis = [
+            e for e in monomial_exponents(N_VARS, 2) if all(e[i] == 0 for i in range(3, 6)) and ideal.is_standard(e)
+        ]
+        self.z = [e for e in omega_basis if sum(e) <= 1]
+        p_units = [_unit(i) for i in ideal.free_v]  # the p variables sit where v_hat did
+        self.B = omega_basis + p_units + [_add(e, f) for f in p_units for e in self.z[1:]]
+        theta, v_limit = config.theta, config.v_limit
+        R, _ = screw_polynomials3(theta)
+        R = [[ideal.reduce(r) for r in row] for row in R]
+        p = [Polynomial.variable(3 + i, N_VARS) for i in range(3)]
+        one = Polynomial.constant(1.0, N_VARS)
+        zero_poly = Polynomial.constant(0.0, N_VARS)
+
+        bld = ConicBuilder()
+        rows: list[tuple[str, list]] = []  # (cone, [ {param: Polynomial} per row ])
+
+        # PSD blocks given as square matrices of {param: Polynomial} (param -1: constant).
+        def psd_block(entries):
+            side = len(entries)
+            rows.append(
+                ("psd", [entries[r][c] for r, c in svec_pairs(side)], [svec_scale(r, c) for r, c in svec_pairs(side)])
+            )
+
+        def localize(g: dict, basis):
+            return [
+                [{k: q * Polynomial({_add(a, b): 1.0}, N_VARS) for k, q in g.items()} for b in basis] for a in basis
+            ]
+
+        psd_block([[{-1: Polynomial({_add(a, b): 1.0}, N_VARS)} for b in self.B] for a in self.B])
+        # Speed limit |v_hat| = |N p| <= v_limit: the scalar and the arrow matrix.
+        N = inverse_translation_polynomials(theta)
+        v = [sum((N[i][j] * p[j] for j in range(3)), zero_poly) for i in range(3)]
+        v = [ideal.reduce(q) for q in v]
+        speed = ideal.reduce(v_limit**2 * one - sum((q * q for q in v), zero_poly))
+        rows.append(("nonneg", [{-1: speed}], [1.0]))
+        zero: dict = {}
+        vl = {-1: v_limit * one}
+        psd_block(
+            [
+                [vl, *[{-1: q} for q in v]],
+                *[[{-1: v[l]}] + [vl if l == m else zero for m in range(3)] for l in range(3)],
+            ]
+        )
+
+        n_par = 4 * n_faces  # a_i (3 each), then b_i
+        gram_blocks = []
+        for i in range(n_faces):
+            a_par, b_par = [3 * i + j for j in range(3)], 3 * n_faces + i
+            if isinstance(robot, Polyhedron):
+                for s in robot.vertices:
+                    # g_ik = b_i - margin - sum_j a_ij (R s + p)_j
+                    g = {b_par: one, -1: -margin * one}
+                    for j in range(3):
+                        g[a_par[j]] = -1.0 * (sum((float(s[l]) * R[j][l] for l in range(3)), zero_poly) + p[j])
+                    psd_block(localize(g, self.z))
+            elif isinstance(robot, Ellipsoid):
+                E = robot.semi_axes
+                c0 = {b_par: one, -1: -margin * one, **{a_par[j]: -1.0 * p[j] for j in range(3)}}
+                # e_l = E_l sum_j R_jl a_ij
+                e = [{a_par[j]: E[l] * R[j][l] for j in range(3)} for l in range(3)]
+                arrow = [[c0, *e], *[[e[l]] + [c0 if l == m else zero for m in range(3)] for l in range(3)]]
+                big = [
+                    [
+                        {k: q * Polynomial({_add(za, zb): 1.0}, N_VARS) for k, q in arrow[al][be].items()}
+                        for be in range(4)
+                        for zb in self.z
+                    ]
+                    for al in range(4)
+                    for za in self.z
+                ]
+                psd_block(big)
+            else:
+                gram_blocks.append((i, a_par, b_par))
+        qm = QuadraticModule(robot) if gram_blocks else None
+
+        # ---- emit: moments first (their number is known once every row is listed) --------
+        def riesz(q: Polynomial) -> dict[int, float]:
+            out: dict[int, float] = {}
+            for e, c in ideal.reduce(q).terms.items():
+                k = self._index.setdefault(e, len(self._index))
+                out[k] = out.get(k, 0.0) + c
+            return out
+
+        self._index[(0,) * N_VARS] = 0
+        compiled_rows = []
+        for cone, entries, scales in rows:
+            compiled_rows.append((cone, [[(k, riesz(q)) for k, q in ent.items()] for ent in entries], scales))
+        cost_parts = self._cost_polynomials(R, p)
+        cost_riesz = {name: [[riesz(q) for q in row] for row in mat] for name, mat in cost_parts.items()}
+        qm_rows = []
+        if qm is not None:
+            ix = [qm.coef_basis.index(tuple(1 if t == j else 0 for t in range(3))) for j in range(3)]
+            i1 = qm.coef_basis.index((0, 0, 0))
+            for i, a_par, b_par in gram_blocks:
+                # coef of 1: b_i - margin - a^T L(p); coef of x_l: -sum_j a_ij L(R_jl)
+                row_one = [(b_par, riesz(one)), (-1, {0: -margin}), *[(a_par[j], riesz(-1.0 * p[j])) for j in range(3)]]
+                rows_x = [[(a_par[j], riesz(-1.0 * R[j][l])) for j in range(3)] for l in range(3)]
+                qm_rows.append((i, row_one, rows_x, i1, ix))
+
+        ny = self.n_y = len(self._index)
+        bld.variables(ny)
+        z0 = bld.rows("zero", 1)
+        bld.entries(z0, 0, 1.0)
+        bld.b[z0] = 1.0
+        if qm is not None:
+            n_coef = len(qm.coef_basis)
+            gram0 = bld.variables(len(qm_rows) * qm.n_vars)
+            C = qm.C.tocoo()
+            for blk, (_i, row_one, rows_x, i1, ix) in enumerate(qm_rows):
+                r0 = bld.rows("zero", n_coef)
+                for par, vec in row_one:
+                    self._emit(bld, r0 + i1, vec, par, 1.0)
+                for l in range(3):
+                    for par, vec in rows_x[l]:
+                        self._emit(bld, r0 + ix[l], vec, par, 1.0)
+                bld.entries(r0 + C.row, gram0 + blk * qm.n_vars + C.col, -C.data)
+            for blk in range(len(qm_rows)):
+                qm.add_gram_cones(bld, gram0 + blk * qm.n_vars)
+        for cone, entries, scales in compiled_rows:
+            r0 = bld.rows(cone, len(entries))
+            for k, (ent, scale) in enumerate(zip(entries, scales, strict=True)):
+                for par, vec in ent:
+                    self._emit(bld, r0 + k, vec, par, -scale)
+        self.program: CompiledProgram = bld.compile(n_par)
+
+        def dense(d: dict[int, float]) -> np.ndarray:
+            out = np.zeros(ny)
+            for k, c in d.items():
+                out[k] += c
+            return out
+
+        self._P = np.stack([dense(d[0]) for d in cost_riesz["P"]])
+        self._PP = np.stack([[dense(d) for d in row] for row in cost_riesz["PP"]])
+        self._Rv = np.stack([dense(d[0]) for d in cost_riesz["R"]])
+        self._RR = np.stack([[dense(d) for d in row] for row in cost_riesz["RR"]])
+        self._e0 = dense({0: 1.0})
+        self._omega = [self._index.get(_unit(i), -1) for i in range(3)]
+        self._p = [self._index.get(_unit(i), -1) for i in range(3, 6)]
+        self._second = [
+            [riesz(Polynomial.variable(i, N_VARS) * Polynomial.variable(j, N_VARS)) for j in range(3)] for i in range(3)
+        ]
+        self._mm = [[riesz(Polynomial({_add(a, b): 1.0}, N_VARS)) for b in self.B] for a in self.B]
+
+    @staticmethod
+    def _emit(bld: ConicBuilder, row: int, vec: dict[int, float], par: int, sign: float) -> None:
+        if not vec:
+            return
+        cols = np.fromiter(vec.keys(), dtype=np.int64)
+        vals = sign * np.fromiter(vec.values(), dtype=float)
+        bld.entries(np.full(cols.size, row), cols, vals, None if par < 0 else par)
+
+    @staticmethod
+    def _cost_polynomials(R, p) -> dict[str, list[list[Polynomial]]]:
+        vecR = [R[i][j] for j in range(3) for i in range(3)]  # column-major vec R
+        return {
+            "P": [[q] for q in p],
+            "PP": [[pi * pj for pj in p] for pi in p],
+            "R": [[r] for r in vecR],
+            "RR": [[ri * rj for rj in vecR] for ri in vecR],
+        }
+
+    def cost_vector(self, reference: Pose3D) -> np.ndarray:
+        Q_p, Q_R = self.config.Q_p, self.config.Q_R
+        p_r = reference.position
+        r_r = reference.rotation.reshape(-1, order="F")
+        q_y = (
+            np.einsum("ij,ijn->n", Q_p, self._PP)
+            - 2.0 * (Q_p @ p_r) @ self._P
+            + np.einsum("ij,ijn->n", Q_R, self._RR)
+            - 2.0 * (Q_R @ r_r) @ self._Rv
+            + (p_r @ Q_p @ p_r + r_r @ Q_R @ r_r) * self._e0
+        )
+        q = np.zeros(self.program.n_vars)
+        q[: self.n_y] = q_y
+        return q
+
+    def solve(self, reference: Pose3D, region: Polytope) -> SpatialMomentSolution:
+        if region.n_faces != self.n_faces:
+            raise ValueError(f"program compiled for {self.n_faces} faces, region has {region.n_faces}")
+        params = np.concatenate([region.A.reshape(-1), region.b])
+        res = self.program.solve(self.cost_vector(reference), self.program.b0, params)
+        y = res.x[: self.n_y]
+
+        def val(d: dict[int, float]) -> float:
+            return float(sum(c * y[k] for k, c in d.items()))
+
+        M = np.array([[val(d) for d in row] for row in self._mm])
+        eig = np.linalg.eigvalsh(0.5 * (M + M.T))
+        rank = int(np.sum(eig > self.config.rank_tol * max(eig[-1], 1e-300)))
+        return SpatialMomentSolution(
+            status=res.status,
+            bound=res.objective if res.ok else math.nan,
+            omega=np.array([y[k] if k >= 0 else 0.0 for k in self._omega]),
+            p=np.array([y[k] if k >= 0 else 0.0 for k in self._p]),
+            second=np.array([[val(d) for d in row] for row in self._second]),
+            rank=rank,
+            solver_time=res.solver_time,
+            iterations=res.iterations,
+        )
