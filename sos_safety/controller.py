@@ -139,8 +139,8 @@ class ControllerConfig:
         object.__setattr__(self, "Q_R", _psd_matrix("ControllerConfig.Q_R", self.Q_R, (4, 9)))
         if self.Q_R.shape[0] != n * n:
             raise ConfigError(
-                f"ControllerConfig: Q_p is {n}x{n} ({'planar' if n == 2 else '3D'}) so Q_R must be "
-                f"{n * n}x{n * n} (vec R of a {n}x{n} rotation), got {self.Q_R.shape}"
+                f"ControllerConfig: Q_p is {n}x{n} ({'planar' if n == 2 else '3D'}) so Q_R must have shape "
+                f"({n * n}, {n * n}) (vec R of a {n}x{n} rotation), got {self.Q_R.shape}"
             )
         if self.motion not in MOTIONS:
             raise ConfigError(f"ControllerConfig.motion must be one of {MOTIONS}, got {self.motion!r}")

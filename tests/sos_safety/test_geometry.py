@@ -56,7 +56,8 @@ def test_bad_polygons_raise_named_errors(vertices, message):
         ([[1, 0], [-1, 0], [0, 1], [0, -1]], [1, 1, np.inf, 1], "NaN or inf"),
         ([[1, 0], [-1, 0], [0, 1]], [1, 1], "entries"),
         ([[0, 0], [-1, 0], [0, 1], [1, -1]], [1, 1, 1, 1], "zero"),
-        (np.ones((4, 3)), np.ones(4), "shape"),
+        (np.ones((4, 4)), np.ones(4), "shape"),
+        (np.ones((4, 3)), np.ones(4), "unbounded"),
     ],
 )
 def test_bad_regions_raise_named_errors(A, b, message):

@@ -249,7 +249,7 @@ def test_general_semialgebraic_robot():
     [
         (lambda: SafeTwistController(Box(), ControllerConfig()), ConfigError, "robot is 3D"),
         (lambda: SafeTwistController(Polygon.rectangle(), CONFIG_3D), ConfigError, "robot is 2D"),
-        (lambda: ControllerConfig(Q_p=np.eye(3)), ConfigError, "Q_R must be 9x9"),
+        (lambda: ControllerConfig(Q_p=np.eye(3)), ConfigError, r"Q_R must have shape \(9, 9\)"),
         (lambda: ControllerConfig(Q_p=np.eye(4), Q_R=np.eye(16)), ConfigError, "Q_p must have shape"),
         (lambda: ControllerConfig.spatial(certify_sweep=True), ConfigError, "planar robots only"),
         (lambda: ControllerConfig.spatial(motion="flying"), ConfigError, "motion"),
