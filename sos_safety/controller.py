@@ -91,7 +91,9 @@ class ControllerConfig:
             per-branch conditional means are feasible and, ``J`` being convex in ``v_hat`` on each
             branch, no mixture beats the best of them. With ``False`` only the average over
             branches is certified (the paper's eq. mom_relx as written), which is loose when the
-            optimum mixes branches; those solves end in the paper's fallback.
+            optimum mixes branches; those solves end in the paper's fallback. In 3D the face
+            certificates are multiplied by ``z z^T``, ``z = (1, omega_hat)`` (tighter), or
+            imposed alone with ``False`` (a smaller program, optimality certified less often).
         margin: clearance in metres demanded from every face, on top of containment.
         certify_sweep: certify the whole motion from t to t + dt, not only the pose at t + dt
             (the paper's check). Each robot point moves on a circular arc; the certificate adds

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import clarabel
@@ -89,6 +90,8 @@ class SpatialSolver:
         self.planar = config.motion == "planar"
         self.margin = config.margin + sampling_resolution(robot)
         self._programs: dict[int, SpatialMomentProgram] = {}
+        #: Drop faces no command can reach from the relaxation (exact; see screen_faces).
+        self.screen = True
         if isinstance(robot, Polyhedron):
             self._polish_points = robot.vertices
         elif isinstance(robot, Ellipsoid):
@@ -112,40 +115,62 @@ class SpatialSolver:
         extras: dict = {}
         sol = None
         if use_relaxation:
-            sol = self.program(region.n_faces).solve(reference, region)
+            t0 = time.perf_counter()
+            near = self.screen_faces(region)
+            extras["relaxation_faces"] = near.n_faces
+            sol = self.program(near.n_faces).solve(reference, near)
             extras.update(
+                relaxation_time=time.perf_counter() - t0,
                 relaxation_bound=sol.bound,
                 rank=sol.rank,
                 solver_status=sol.status,
                 solver_time=sol.solver_time,
                 iterations=sol.iterations,
             )
-        results = [self.solve_axis(w, reference, region) for w in self.candidates(reference, sol)]
-        if not self.planar:
-            # Polish from the relaxation's own point (its axis may sit a hair outside the
-            # certified set when faces are tight, so its program can be infeasible) and from
-            # the two best feasible axes.
-            starts = sorted((r for r in results if r.v_hat is not None and r.omega.any()), key=lambda r: r.cost)[:2]
-            atom = self._relaxation_point(sol)
-            if atom is not None:
-                starts.insert(0, atom)
-            for r in starts:
-                polished = self._polish(r, reference, region)
-                if polished is not None:
-                    results.append(polished)
+        bound = sol.bound if sol is not None and math.isfinite(sol.bound) else math.nan
+
+        def meets_bound(r: AxisResult) -> bool:
+            return r.v_hat is not None and r.cost - bound <= GAP_ABS + GAP_REL * abs(r.cost)
+
+        results: list[AxisResult] = []
+        for r in self._attempts(reference, region, sol, results):
+            results.append(r)
+            if meets_bound(r):  # certified global optimum: nothing else can do better
+                break
         feasible = [r for r in results if r.v_hat is not None]
         extras["candidates"] = len(results)
         if not feasible:
             return np.zeros(3), np.zeros(3), "stopped", extras
         best = min(feasible, key=lambda r: r.cost)
         if self.planar:
-            status = "optimal"  # the whole (finite) variety was enumerated
+            status = "optimal"  # the whole (finite) variety is enumerated
         else:
-            bound = sol.bound if sol is not None else math.nan
-            gap = best.cost - bound
-            extras["gap"] = gap
-            status = "optimal" if gap <= GAP_ABS + GAP_REL * abs(best.cost) else "fallback"
+            extras["gap"] = best.cost - bound
+            status = "optimal" if meets_bound(best) else "fallback"
         return best.omega, best.v_hat, status, extras
+
+    def _attempts(self, reference: Pose3D, region: Polytope, sol, done: list[AxisResult]):
+        """Candidate commands, most promising first: the relaxation's point as it is and polished
+        (its axis may sit a hair outside the certified set when faces are tight, so its own
+        program can be infeasible), then every candidate axis, then polish from the two best
+        feasible ones. ``done`` holds what has been yielded so far."""
+        if self.planar:
+            for w in self.candidates(reference, sol):
+                yield self.solve_axis(w, reference, region)
+            return
+        atom = self._relaxation_point(sol)
+        if atom is not None:
+            yield self.solve_axis(atom.omega, reference, region)
+            polished = self._polish(atom, reference, region)
+            if polished is not None:
+                yield polished
+        for w in self.candidates(reference, sol):
+            yield self.solve_axis(w, reference, region)
+        sphere = sorted((r for r in done if r.v_hat is not None and r.omega.any()), key=lambda r: r.cost)
+        for r in sphere[:2]:
+            polished = self._polish(r, reference, region)
+            if polished is not None:
+                yield polished
 
     def candidates(self, reference: Pose3D, sol) -> list[np.ndarray]:
         if self.planar:
@@ -169,6 +194,23 @@ class SpatialSolver:
             if not any(np.allclose(w, u, atol=1e-9) for u in unique):
                 unique.append(w)
         return unique
+
+    def screen_faces(self, region: Polytope) -> Polytope:
+        """The faces that some command in ``G`` could reach; the others hold for every ``u``.
+
+        During the step a robot point ``x`` moves to ``R x + p`` with ``|p| = |M v_hat| <=
+        theta v_limit`` and ``|(R - I) x| <= 2 sin(theta / 2) radius``, so a face whose clearance
+        ``b_i - margin - h(a_i)`` exceeds that reach is satisfied on all of ``G``: dropping it
+        from the relaxation changes nothing (the exact programs per axis keep every face)."""
+        if not self.screen:
+            return region
+        theta = self.config.theta
+        reach = theta * self.config.v_limit + 2.0 * math.sin(theta / 2.0) * self.robot.radius
+        clearance = region.b - self.margin - self.support(region.A)
+        keep = clearance <= reach + 1e-9
+        if keep.all():
+            return region
+        return Polytope._trusted(np.ascontiguousarray(region.A[keep]), np.ascontiguousarray(region.b[keep]))
 
     def _relaxation_point(self, sol) -> AxisResult | None:
         """``(omega_bar / |omega_bar|, N(omega_bar) p_bar)`` from the relaxation's first moments."""

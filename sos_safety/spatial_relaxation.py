@@ -84,6 +84,8 @@ class SpatialMomentProgram:
         self.z = [e for e in omega_basis if sum(e) <= 1]
         p_units = [_unit(i) for i in ideal.free_v]  # the p variables sit where v_hat did
         self.B = omega_basis + p_units + [_add(e, f) for f in p_units for e in self.z[1:]]
+        # config.localize_branches: face certificates times z z^T (tighter) or alone (smaller).
+        z_faces = self.z if config.localize_branches else self.z[:1]
         theta, v_limit = config.theta, config.v_limit
         R, _ = screw_polynomials3(theta)
         R = [[ideal.reduce(r) for r in row] for row in R]
@@ -132,7 +134,7 @@ class SpatialMomentProgram:
                     g = {b_par: one, -1: -margin * one}
                     for j in range(3):
                         g[a_par[j]] = -1.0 * (sum((float(s[l]) * R[j][l] for l in range(3)), zero_poly) + p[j])
-                    psd_block(localize(g, self.z))
+                    psd_block(localize(g, z_faces))
             elif isinstance(robot, Ellipsoid):
                 E = robot.semi_axes
                 c0 = {b_par: one, -1: -margin * one, **{a_par[j]: -1.0 * p[j] for j in range(3)}}
@@ -143,10 +145,10 @@ class SpatialMomentProgram:
                     [
                         {k: q * Polynomial({_add(za, zb): 1.0}, N_VARS) for k, q in arrow[al][be].items()}
                         for be in range(4)
-                        for zb in self.z
+                        for zb in z_faces
                     ]
                     for al in range(4)
-                    for za in self.z
+                    for za in z_faces
                 ]
                 psd_block(big)
             else:

@@ -9,3 +9,14 @@ def test_bench_solver_writes_a_table(tmp_path):
     for name in ("triangle", "diamond", "hexagon", "ellipse", "rectangle"):
         assert f"| {name} |" in text
     assert "speed-up" in text
+
+
+def test_bench_solver_3d_writes_a_table(tmp_path):
+    mod = load_script("bench_solver_3d")
+    assert mod.main(["--scenarios", "2", "--planar", "--output-dir", str(tmp_path)]) == 0
+    text = (tmp_path / "bench_solver_3d.md").read_text()
+    for row in ("| box | localized (default) |", "| ellipsoid | unlocalized |", "planar motion"):
+        assert row in text
+    csv = (tmp_path / "bench_solver_3d.csv").read_text().splitlines()
+    assert len(csv) == 5 and "containment violations" in csv[0]
+    assert all(line.endswith(",0") for line in csv[1:])  # no violations

@@ -157,6 +157,34 @@ def test_against_brute_force_over_the_sphere(name):
         assert sol.cost <= grid + 1e-6
 
 
+def test_face_screening_is_exact():
+    """Dropping the faces no command can reach leaves the relaxation's bound and the command
+    unchanged, and the faces it drops are slack for every command it could return."""
+    robot = named_shapes_3d()["box"]
+    screened, full = SafeTwistController(robot, CONFIG_3D), SafeTwistController(robot, CONFIG_3D)
+    full.spatial.screen = False
+    dropped = 0
+    for case in scenarios_3d(robot, 12, seed=41):
+        a, b = screened.solve(case.reference, case.region), full.solve(case.reference, case.region)
+        assert a.extras["relaxation_bound"] == pytest.approx(b.extras["relaxation_bound"], abs=1e-6, rel=1e-6)
+        assert a.cost == pytest.approx(b.cost, abs=1e-6, rel=1e-6)
+        assert b.extras["relaxation_faces"] == case.region.n_faces
+        dropped += case.region.n_faces - a.extras["relaxation_faces"]
+        near = screened.spatial.screen_faces(case.region)
+        far = [i for i in range(case.region.n_faces) if not any(np.array_equal(case.region.A[i], r) for r in near.A)]
+        # Brute force: random commands in G never bring a dropped face within reach.
+        rng = np.random.default_rng(0)
+        for _ in range(200):
+            w = rng.normal(size=3)
+            w = w / np.linalg.norm(w) if rng.random() < 0.8 else np.zeros(3)
+            v = rng.normal(size=3)
+            v *= CONFIG_3D.v_limit * rng.random() ** (1 / 3) / np.linalg.norm(v)
+            R, M = se3_step(w, CONFIG_3D.theta)
+            Z = robot.vertices @ R.T + M @ v
+            assert np.all(Z @ case.region.A[far].T <= case.region.b[far])
+    assert dropped > 0
+
+
 def test_pure_translation_matches_the_convex_problem():
     """With R_r = I, omega_hat = 0 is a convex program (cvxpy). Any rotation costs at least
     lambda_min(Q_R) |R - I|_F^2 = 4 lambda_min(Q_R) (1 - cos theta), so whenever the convex
