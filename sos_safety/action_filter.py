@@ -35,7 +35,7 @@ import numpy as np
 
 from .certify import certify, certify_twist
 from .controller import ControllerConfig, SafeTwistController, Solution
-from .exceptions import InputError
+from .exceptions import ConfigError, InputError
 from .geometry import Polytope, Shape
 from .kinematics import se2_exp
 
@@ -113,6 +113,11 @@ class ActionCertifier:
         low: np.ndarray | None = None,
         high: np.ndarray | None = None,
     ):
+        if isinstance(robot, Shape) and robot.dim != 2:
+            raise ConfigError(
+                "ActionCertifier filters planar twists (v_x, v_y, omega_z): give a planar shape; "
+                "3D robots use SafeTwistController directly"
+            )
         self.controller = SafeTwistController(robot, config)
         self.robot, self.config = self.controller.robot, self.controller.config
         self.pass_through = bool(pass_through)

@@ -30,6 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import minimize
 
+from .branches import FEASIBILITY_SHRINK
 from .certificates import SupportEvaluator
 from .certify import sampling_resolution
 from .geometry import Polytope, Shape
@@ -246,8 +247,6 @@ class SpatialSolver:
         vl = self.config.v_limit
         if self.planar:
             # v_z = 0: the planar controller's exact 2-D QP on (v_x, v_y).
-            from .branches import FEASIBILITY_SHRINK
-
             v2, f = solve_qp2(H[:2, :2], g[:2], G[:, :2], h - FEASIBILITY_SHRINK, vl, 0.4 * FEASIBILITY_SHRINK)
             if v2 is None:
                 return AxisResult(omega, None, math.inf)

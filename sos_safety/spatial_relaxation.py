@@ -103,12 +103,13 @@ class SpatialMomentProgram:
                 ("psd", [entries[r][c] for r, c in svec_pairs(side)], [svec_scale(r, c) for r, c in svec_pairs(side)])
             )
 
-        def localize(g: dict, basis):
-            return [
-                [{k: q * Polynomial({_add(a, b): 1.0}, N_VARS) for k, q in g.items()} for b in basis] for a in basis
-            ]
+        def monomial(e: Exponent) -> Polynomial:
+            return Polynomial({e: 1.0}, N_VARS)
 
-        psd_block([[{-1: Polynomial({_add(a, b): 1.0}, N_VARS)} for b in self.B] for a in self.B])
+        def localize(g: dict, basis):
+            return [[{k: q * monomial(_add(a, b)) for k, q in g.items()} for b in basis] for a in basis]
+
+        psd_block([[{-1: monomial(_add(a, b))} for b in self.B] for a in self.B])
         # Speed limit |v_hat| = |N p| <= v_limit: the scalar and the arrow matrix.
         N = inverse_translation_polynomials(theta)
         v = [sum((N[i][j] * p[j] for j in range(3)), zero_poly) for i in range(3)]
@@ -143,7 +144,7 @@ class SpatialMomentProgram:
                 arrow = [[c0, *e], *[[e[l]] + [c0 if l == m else zero for m in range(3)] for l in range(3)]]
                 big = [
                     [
-                        {k: q * Polynomial({_add(za, zb): 1.0}, N_VARS) for k, q in arrow[al][be].items()}
+                        {k: q * monomial(_add(za, zb)) for k, q in arrow[al][be].items()}
                         for be in range(4)
                         for zb in z_faces
                     ]
@@ -152,7 +153,7 @@ class SpatialMomentProgram:
                 ]
                 psd_block(big)
             else:
-                gram_blocks.append((i, a_par, b_par))
+                gram_blocks.append((a_par, b_par))
         qm = QuadraticModule(robot) if gram_blocks else None
 
         # ---- emit: moments first (their number is known once every row is listed) --------
@@ -173,11 +174,11 @@ class SpatialMomentProgram:
         if qm is not None:
             ix = [qm.coef_basis.index(tuple(1 if t == j else 0 for t in range(3))) for j in range(3)]
             i1 = qm.coef_basis.index((0, 0, 0))
-            for i, a_par, b_par in gram_blocks:
+            for a_par, b_par in gram_blocks:
                 # coef of 1: b_i - margin - a^T L(p); coef of x_l: -sum_j a_ij L(R_jl)
                 row_one = [(b_par, riesz(one)), (-1, {0: -margin}), *[(a_par[j], riesz(-1.0 * p[j])) for j in range(3)]]
                 rows_x = [[(a_par[j], riesz(-1.0 * R[j][l])) for j in range(3)] for l in range(3)]
-                qm_rows.append((i, row_one, rows_x, i1, ix))
+                qm_rows.append((row_one, rows_x))
 
         ny = self.n_y = len(self._index)
         bld.variables(ny)
@@ -188,7 +189,7 @@ class SpatialMomentProgram:
             n_coef = len(qm.coef_basis)
             gram0 = bld.variables(len(qm_rows) * qm.n_vars)
             C = qm.C.tocoo()
-            for blk, (_i, row_one, rows_x, i1, ix) in enumerate(qm_rows):
+            for blk, (row_one, rows_x) in enumerate(qm_rows):
                 r0 = bld.rows("zero", n_coef)
                 for par, vec in row_one:
                     self._emit(bld, r0 + i1, vec, par, 1.0)
@@ -218,10 +219,8 @@ class SpatialMomentProgram:
         self._e0 = dense({0: 1.0})
         self._omega = [self._index.get(_unit(i), -1) for i in range(3)]
         self._p = [self._index.get(_unit(i), -1) for i in range(3, 6)]
-        self._second = [
-            [riesz(Polynomial.variable(i, N_VARS) * Polynomial.variable(j, N_VARS)) for j in range(3)] for i in range(3)
-        ]
-        self._mm = [[riesz(Polynomial({_add(a, b): 1.0}, N_VARS)) for b in self.B] for a in self.B]
+        self._second = [[riesz(monomial(_add(_unit(i), _unit(j)))) for j in range(3)] for i in range(3)]
+        self._mm = [[riesz(monomial(_add(a, b))) for b in self.B] for a in self.B]
 
     @staticmethod
     def _emit(bld: ConicBuilder, row: int, vec: dict[int, float], par: int, sign: float) -> None:

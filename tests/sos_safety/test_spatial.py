@@ -302,3 +302,10 @@ def test_mixed_dimensions_at_solve_time():
     planar = SafeTwistController(Polygon.rectangle())
     with pytest.raises(InputError, match="region is 3D"):
         planar.solve(Pose2D(0, 0, 0), region3)
+
+
+def test_action_certifier_is_planar_only():
+    from sos_safety import ActionCertifier
+
+    with pytest.raises(ConfigError, match="planar"):
+        ActionCertifier(Box(), CONFIG_3D)
