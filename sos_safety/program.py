@@ -143,6 +143,7 @@ class ConicResult:
     z: np.ndarray
     status: str
     objective: float
+    dual_objective: float
     iterations: int
     solver_time: float
 
@@ -196,6 +197,7 @@ class CompiledProgram:
             z=np.asarray(sol.z),
             status=str(sol.status),
             objective=float(sol.obj_val),
+            dual_objective=float(sol.obj_val_dual),
             iterations=int(sol.iterations),
             solver_time=float(sol.solve_time),
         )

@@ -270,7 +270,8 @@ class SpatialMomentProgram:
         rank = int(np.sum(eig > self.config.rank_tol * max(eig[-1], 1e-300)))
         return SpatialMomentSolution(
             status=res.status,
-            bound=res.objective if res.ok else math.nan,
+            # The smaller of the primal and dual values: a lower bound to the solver's accuracy.
+            bound=min(res.objective, res.dual_objective) if res.ok else math.nan,
             omega=np.array([y[k] if k >= 0 else 0.0 for k in self._omega]),
             p=np.array([y[k] if k >= 0 else 0.0 for k in self._p]),
             second=np.array([[val(d) for d in row] for row in self._second]),

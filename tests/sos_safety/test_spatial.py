@@ -125,7 +125,8 @@ def _check_random_3d(robot, n, seed):
         assert np.linalg.norm(w) == pytest.approx(1.0, abs=1e-9) or not w.any()
         assert np.linalg.norm(sol.v_hat) <= CONFIG_3D.v_limit + 1e-12
         assert sol.cost == pytest.approx(ctl.cost(w, sol.v_hat, case.reference), abs=1e-12)
-        assert sol.extras["relaxation_bound"] <= sol.cost + 1e-6
+        # A lower bound to the solver's accuracy (the tolerance of the "optimal" test).
+        assert sol.extras["relaxation_bound"] <= sol.cost + 1e-6 + 1e-5 * sol.cost
     return statuses
 
 
