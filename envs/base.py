@@ -17,7 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sos_safety import ConfigError, InputError, Shape, se2_exp
+from sos_safety import ConfigError, InputError, Pose2D, Shape, se2_exp
 from sos_safety.geometry import wrap_angle
 
 from .free_region import FreeRegion, FreeRegionExtractor
@@ -169,6 +169,29 @@ class PlanarNavEnv(gym.Env):
     def _make_world(self, rng: np.random.Generator) -> World:
         raise NotImplementedError
 
+    def _on_build(self) -> None:
+        """Called after the scene is built for a new world (subclasses add bodies here)."""
+
+    def _place_robot(self, start: Pose2D) -> Pose2D:
+        """Put the robot at ``start`` for a new episode; returns its pose."""
+        self._scene.set_robot_pose(start)
+        return start
+
+    def _advance(self, action: np.ndarray) -> Pose2D:
+        """Apply the (clipped) body twist for one control period; returns the new world pose.
+        The kinematic robot holds the twist and moves exactly on SE(2)."""
+        pose = self.pose.compose(se2_exp(action, self.control_dt))
+        self._scene.set_robot_pose(pose)
+        return pose
+
+    def _failed(self) -> bool:
+        """An episode-ending failure of the robot itself (a fall); never for kinematic robots."""
+        return False
+
+    def _robot_info(self) -> dict:
+        """Extra ``info`` entries about the robot's own state."""
+        return {}
+
     # ------------------------------------------------------------------------------------------
     # Gymnasium API
     # ------------------------------------------------------------------------------------------
@@ -177,10 +200,11 @@ class PlanarNavEnv(gym.Env):
         world = self._make_world(self.np_random)
         if world is not self._built_world:
             self._scene.build(world.map, self.robot)
+            self._on_build()
             self._built_world = world
             self._renderer = None
         self.world = world
-        self.pose = world.start
+        self.pose = self._place_robot(world.start)
         self.twist = np.zeros(3)
         self.collisions = 0
         self._in_contact = False
@@ -198,7 +222,6 @@ class PlanarNavEnv(gym.Env):
             block_radius=self._inscribed,
         )
         self._progress = self._planner.progress(self.pose.translation)
-        self._scene.set_robot_pose(self.pose)
         obs, info = self._sense(collision=False, terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0))
         return obs, info
 
@@ -213,8 +236,7 @@ class PlanarNavEnv(gym.Env):
         # Documented clipping rule: each component is clipped to the action box independently.
         a = np.clip(a, self.action_space.low, self.action_space.high)
         self.twist = a
-        self.pose = self.pose.compose(se2_exp(a, self.control_dt))
-        self._scene.set_robot_pose(self.pose)
+        self.pose = self._advance(a)
         self.steps += 1
         self.trajectory.append(self.pose.translation)
 
@@ -239,7 +261,7 @@ class PlanarNavEnv(gym.Env):
         obs, info = self._sense(
             collision=onset, terms=terms, clearance=clearance, t_collision=t_collision, reached=reached
         )
-        terminated = reached or (self.terminate_on_collision and onset)
+        terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
             self.render()
         return obs, float(sum(terms.values())), terminated, False, info
@@ -323,6 +345,7 @@ class PlanarNavEnv(gym.Env):
             "is_success": self._goal_reached() if reached is None else reached,
             "replanned": bool(self.uses_planner and local.replanned),
             "stalled": bool(self.uses_planner and local.stalled),
+            **self._robot_info(),
         }
         return obs, info
 

@@ -6,7 +6,8 @@ Definitions (per run):
   robot's position to the local reference path it was given at that step (``info["local_path"]``:
   the global path, or the JPS path when replanned; the corridor centreline in the L-turn), m;
 * **collisions**: number of contact onsets (``info["collisions"]`` at the end);
-* **success**: the goal was reached (``info["is_success"]``) with zero collisions;
+* **success**: the goal was reached (``info["is_success"]``) with zero collisions (and no fall);
+* **average speed**: path length over traversing time, m/s; **falls** (legged robots);
 * **eta** ``= D_a / D_s``: driven path length over the straight start-goal distance;
 * **traversing time**: simulated seconds until the goal was reached (or the episode ended);
 * **map processing time**: free-region extraction per step (``info["timings"]["free_region"]``), ms;
@@ -37,6 +38,7 @@ class EpisodeRecorder:
     solve_times: list = field(default_factory=list)
     clearances: list = field(default_factory=list)
     collisions: int = 0
+    falls: int = 0  # legged robots (info["falls"])
     success: bool = False
     start: np.ndarray | None = None
     goal: np.ndarray | None = None
@@ -57,6 +59,7 @@ class EpisodeRecorder:
         if solve_time is not None:
             self.solve_times.append(solve_time)
         self.collisions = int(info["collisions"])
+        self.falls = int(info.get("falls", 0))
         self.success = self.success or bool(info.get("is_success", False))
 
 
@@ -77,11 +80,13 @@ def episode_metrics(record: EpisodeRecorder) -> dict:
     return {
         "tracking_error": float(np.sqrt(np.mean(d**2))) if d.size else float("nan"),
         "collisions": record.collisions,
-        "success": bool(record.success and record.collisions == 0),
+        "success": bool(record.success and record.collisions == 0 and record.falls == 0),
         "reached_goal": bool(record.success),
         "eta": driven / straight if straight > 0 else float("nan"),
         "path_length": driven,
         "traversing_time": steps * record.control_dt,
+        "average_speed": driven / (steps * record.control_dt) if steps else float("nan"),
+        "falls": record.falls,
         "map_processing_ms": {k: 1e3 * v for k, v in _stats(record.map_times).items()},
         "optimization_ms": {k: 1e3 * v for k, v in _stats(record.solve_times).items()},
         "min_clearance": float(np.min(record.clearances)) if record.clearances else float("nan"),

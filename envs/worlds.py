@@ -189,3 +189,61 @@ def _narrowest_gap(world: WorldMap) -> float:
     gaps = world.obstacle_distances(C[:, :2]) - C[:, 2:3]  # circles come first: the diagonal is self
     gaps[np.arange(len(C)), np.arange(len(C))] = np.inf
     return float(gaps.min())
+
+
+def indoor_world(
+    rng: np.random.Generator,
+    robot: Shape,
+    *,
+    length: float = 12.0,
+    width: float = 3.0,
+    n_obstacles: tuple[int, int] = (6, 10),
+    box_size: tuple[float, float] = (0.2, 0.7),
+    clear_radius: float = 1.0,
+    route_clearance: float = 0.05,
+    max_attempts: int = 40,
+) -> World:
+    """A ``width`` x ``length`` room (3 m x 12 m, the paper's indoor experiment) with box obstacles.
+
+    Walls bound the room. ``n_obstacles`` boxes (a count drawn uniformly from the inclusive
+    range) with sides uniform in ``box_size`` and uniform yaw are placed uniformly in the room,
+    each keeping ``clear_radius`` plus its half-diagonal from the start and the goal. The room
+    is accepted only if :func:`envs.route.find_route` finds a collision-free route for
+    ``robot`` with ``route_clearance``; otherwise a new room is drawn, up to ``max_attempts``.
+    Start ``(0.8, width / 2)`` and goal ``(length - 0.8, width / 2)`` face +x; the global path is
+    the straight line between them.
+    """
+    L, W = float(length), float(width)
+    lo, hi = (int(v) for v in n_obstacles)
+    s0, s1 = (float(v) for v in box_size)
+    if not (math.isfinite(L) and math.isfinite(W) and L >= 4 and W >= 1.5):
+        raise ConfigError(f"room length and width must be at least 4 m and 1.5 m, got {length!r}, {width!r}")
+    if not (0 <= lo <= hi):
+        raise ConfigError(f"n_obstacles must be (min, max) with 0 <= min <= max, got {n_obstacles!r}")
+    if not (0 < s0 <= s1 < W / 2):
+        raise ConfigError(f"box_size must be (min, max) with 0 < min <= max < width / 2, got {box_size!r}")
+    start, goal = Pose2D(0.8, W / 2, 0.0), Pose2D(L - 0.8, W / 2, 0.0)
+    t = WALL_THICKNESS
+    walls = [_box(-t, L + t, -t, 0.0), _box(-t, L + t, W, W + t), _box(-t, 0.0, 0.0, W), _box(L, L + t, 0.0, W)]
+    for attempt in range(1, max_attempts + 1):
+        boxes = list(walls)
+        target = int(rng.integers(lo, hi + 1))
+        tries = 0
+        while len(boxes) - len(walls) < target and tries < 200:
+            tries += 1
+            hx, hy = (float(v) for v in rng.uniform(s0, s1, 2) / 2)
+            half_diag = math.hypot(hx, hy)
+            x, y = float(rng.uniform(half_diag, L - half_diag)), float(rng.uniform(0.0, W))
+            if min(math.hypot(x - start.x, y - start.y), math.hypot(x - goal.x, y - goal.y)) < clear_radius + half_diag:
+                continue
+            boxes.append([x, y, hx, hy, float(rng.uniform(-math.pi, math.pi))])
+        world = WorldMap((0.0, L, 0.0, W), boxes=np.array(boxes))
+        route = find_route(world, robot, (start.x, start.y), (goal.x, goal.y), clearance=route_clearance)
+        if route.exists:
+            facts = {"obstacles": len(boxes) - len(walls), "attempts": attempt}
+            return World(world, start, goal, np.array([[start.x, start.y], [goal.x, goal.y]]), facts)
+        logger.info("room attempt %d has no route for the robot; drawing another", attempt)
+    raise ConfigError(
+        f"no room with a collision-free route for this robot in {max_attempts} attempts: "
+        "use fewer or smaller obstacles, or a smaller robot"
+    )

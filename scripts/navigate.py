@@ -4,6 +4,7 @@ Examples::
 
     python scripts/navigate.py --env lturn --robots all          # the five shapes round the corner
     python scripts/navigate.py --env forest --seeds 10 --workers 2
+    python scripts/navigate.py --env indoor --seeds 10 --workers 2  # the walking A1
 
 Writes ``<out>/<name>.md``, ``.csv`` and ``.png`` (trajectories with footprints) and prints the
 table. Every run is an independent process-level job (``--workers``).
@@ -24,7 +25,7 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_utils import plot_trajectories, write_csv  # noqa: E402
 
-ENV_IDS = {"lturn": "SOSNav/LTurn-v0", "forest": "SOSNav/Forest-v0"}
+ENV_IDS = {"lturn": "SOSNav/LTurn-v0", "forest": "SOSNav/Forest-v0", "indoor": "SOSNav/IndoorA1-v0"}
 ROBOTS = ("rectangle", "triangle", "diamond", "hexagon", "ellipse")
 
 
@@ -72,6 +73,8 @@ def _row(result: dict) -> dict:
         "tracking_error_m": round(m["tracking_error"], 4),
         "eta": round(m["eta"], 4),
         "traversing_time_s": round(m["traversing_time"], 2),
+        "average_speed_m_s": round(m["average_speed"], 3),
+        "falls": m["falls"],
         "optimization_avg_ms": round(m["optimization_ms"]["avg"], 3),
         "optimization_max_ms": round(m["optimization_ms"]["max"], 3),
         "map_processing_avg_ms": round(m["map_processing_ms"]["avg"], 3),
@@ -94,8 +97,9 @@ def _markdown(rows: list[dict], title: str, command: str) -> str:
         "",
         f"Runs: {n}; success {succ}/{n} ({100.0 * succ / n:.0f} %); collisions per run "
         f"min / max / avg {min(coll)} / {max(coll)} / {np.mean(coll):.2f}; tracking error min / max / avg "
-        f"{min(err):.3f} / {max(err):.3f} / {np.mean(err):.3f} m; uncertified commands "
-        f"{sum(r['uncertified_commands'] for r in rows)}.",
+        f"{min(err):.3f} / {max(err):.3f} / {np.mean(err):.3f} m; average speed "
+        f"{np.mean([r['average_speed_m_s'] for r in rows]):.3f} m/s; falls {sum(r['falls'] for r in rows)}; "
+        f"uncertified commands {sum(r['uncertified_commands'] for r in rows)}.",
     ]
     return "\n".join(lines) + "\n"
 

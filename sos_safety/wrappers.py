@@ -31,6 +31,11 @@ class SafetyFilterEnv(Protocol):
     * ``reset()`` and every ``step()`` return ``info["free_region"]``: the convex free region
       around the robot now, a :class:`sos_safety.Polytope` in the body frame, whose points are
       free of obstacles (any safety margin already applied).
+
+    Optionally ``command_horizon`` (seconds, >= ``control_dt``): how long each command must stay
+    safe when held. A kinematic robot needs one control period; a walking robot cannot change
+    its velocity within one, so its env asks for its braking time and every command is then
+    certified over that horizon (the whole swept motion), which keeps room to slow down.
     """
 
     robot: Shape
@@ -41,7 +46,8 @@ class SafetyFilterEnv(Protocol):
 def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
     """Controller settings matched to a :class:`SafetyFilterEnv`.
 
-    ``dt`` is the env's control period and the limits are its action bounds
+    ``dt`` is the env's control period (or its ``command_horizon`` when it has one) and the
+    limits are its action bounds
     (``v_max = min(high[0], high[1])``: the program bounds ``|v|`` by a disk inside the box),
     the whole motion over the step is certified (``certify_sweep=True``), ``Q_p = diag(5, 2)``
     as in the paper and ``Q_R = I`` (the paper's 0.1 I lets the rectangle reach narrow gaps
@@ -50,8 +56,11 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
     u = env.unwrapped
     _check_protocol(u)
     high = np.asarray(u.action_space.high, dtype=float)
+    horizon = float(getattr(u, "command_horizon", u.control_dt))
     settings: dict[str, Any] = {
-        "dt": float(u.control_dt),
+        "dt": max(horizon, float(u.control_dt)),
+        # Sub-steps every ~0.06 s keep the sweep's arc bound small over a long horizon.
+        "sweep_substeps": max(1, math.ceil(horizon / 0.0625 - 1e-9)) if horizon > u.control_dt else 1,
         "v_max": float(min(high[0], high[1])),
         "omega_max": float(high[2]),
         "Q_p": np.diag([5.0, 2.0]),
