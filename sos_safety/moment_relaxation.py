@@ -53,7 +53,29 @@ class MomentSolution:
         return self.rank == 1 and self.rank_lower == 1
 
 
-class MomentProgram:
+class TrackingCost:
+    """``L_y(J) = sum Q_p (PP - 2 p_r P) + sum Q_R (RR - 2 r_r Rv) + const`` from the Riesz vectors
+    of the products of ``p(u)`` and ``vec R(u)`` entries (``_PP``, ``_P``, ``_RR``, ``_Rv``, ``_e0``),
+    shared by the planar and the 3D relaxations."""
+
+    def cost_vector(self, reference) -> np.ndarray:
+        """``L_y(J)`` as a linear cost on the program's variables, for this reference."""
+        Q_p, Q_R = self.config.Q_p, self.config.Q_R
+        p_r = reference.translation
+        r_r = reference.rotation.reshape(-1, order="F")
+        q_y = (
+            np.einsum("ij,ijn->n", Q_p, self._PP)
+            - 2.0 * (Q_p @ p_r) @ self._P
+            + np.einsum("ij,ijn->n", Q_R, self._RR)
+            - 2.0 * (Q_R @ r_r) @ self._Rv
+            + (p_r @ Q_p @ p_r + r_r @ Q_R @ r_r) * self._e0
+        )
+        q = np.zeros(self.program.n_vars)
+        q[: self.n_y] = q_y
+        return q
+
+
+class MomentProgram(TrackingCost):
     """Compiled moment relaxation for one robot, configuration and number of faces."""
 
     def __init__(
@@ -180,21 +202,6 @@ class MomentProgram:
         self._e0 = mb.riesz(Polynomial.constant(1.0, 3))
         self._lin = [mb.position(e) for e in ((1, 0, 0), (0, 1, 0), (0, 0, 1))]
         self._n_lower = len(mb.basis(order - 1))
-
-    def cost_vector(self, reference: Pose2D) -> np.ndarray:
-        Q_p, Q_R = self.config.Q_p, self.config.Q_R
-        p_r = reference.translation
-        r_r = reference.rotation.reshape(-1, order="F")
-        q_y = (
-            np.einsum("ij,ijn->n", Q_p, self._PP)
-            - 2.0 * (Q_p @ p_r) @ self._P
-            + np.einsum("ij,ijn->n", Q_R, self._RR)
-            - 2.0 * (Q_R @ r_r) @ self._Rv
-            + (p_r @ Q_p @ p_r + r_r @ Q_R @ r_r) * self._e0
-        )
-        q = np.zeros(self.program.n_vars)
-        q[: self.n_y] = q_y
-        return q
 
     def solve(self, reference: Pose2D, region: Polytope) -> MomentSolution:
         if region.n_faces != self.n_faces:

@@ -44,6 +44,7 @@ from .certificates import QuadraticModule
 from .geometry import Polytope, Shape
 from .geometry3d import Ellipsoid, Polyhedron, Pose3D
 from .kinematics3d import inverse_translation_polynomials, screw_polynomials3
+from .moment_relaxation import TrackingCost
 from .polynomials import Exponent, Polynomial, monomial_exponents
 from .program import CompiledProgram, ConicBuilder, svec_pairs, svec_scale
 from .screw_ideal import N_VARS, ScrewIdeal
@@ -71,7 +72,7 @@ def _add(a: Exponent, b: Exponent) -> Exponent:
     return tuple(x + y for x, y in zip(a, b, strict=True))
 
 
-class SpatialMomentProgram:
+class SpatialMomentProgram(TrackingCost):
     """Compiled relaxation for one robot, configuration, motion mode and number of faces."""
 
     def __init__(self, robot: Shape, config, n_faces: int, margin: float, planar: bool):
@@ -239,21 +240,6 @@ class SpatialMomentProgram:
             "R": [[r] for r in vecR],
             "RR": [[ri * rj for rj in vecR] for ri in vecR],
         }
-
-    def cost_vector(self, reference: Pose3D) -> np.ndarray:
-        Q_p, Q_R = self.config.Q_p, self.config.Q_R
-        p_r = reference.position
-        r_r = reference.rotation.reshape(-1, order="F")
-        q_y = (
-            np.einsum("ij,ijn->n", Q_p, self._PP)
-            - 2.0 * (Q_p @ p_r) @ self._P
-            + np.einsum("ij,ijn->n", Q_R, self._RR)
-            - 2.0 * (Q_R @ r_r) @ self._Rv
-            + (p_r @ Q_p @ p_r + r_r @ Q_R @ r_r) * self._e0
-        )
-        q = np.zeros(self.program.n_vars)
-        q[: self.n_y] = q_y
-        return q
 
     def solve(self, reference: Pose3D, region: Polytope) -> SpatialMomentSolution:
         if region.n_faces != self.n_faces:
