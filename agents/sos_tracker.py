@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from sos_safety import ControllerConfig, SafeTwistController, Shape, Solution
@@ -30,10 +32,17 @@ class SOSTrackerAgent:
     outside it) and the controller's :class:`~sos_safety.Solution`
     (so scripts can log ``solve_time``, ``status`` and ``certified``); ``obs`` is unused, the
     agent reads the environment's interface keys from ``info``.
+
+    With ``config.margin > 0`` (an env's ``command_margin``: room for a walking robot's sway) the
+    margin is a preference: when no moving command keeps it, the plain certified problem
+    (``margin = 0``) is solved instead, so that the robot is never held still by the margin
+    alone. Either way the command is certified.
     """
 
     def __init__(self, robot: Shape, config: ControllerConfig | None = None):
         self.controller = SafeTwistController(robot, config)
+        cfg = self.controller.config
+        self._without_margin = SafeTwistController(robot, replace(cfg, margin=0.0)) if cfg.margin > 0 else None
 
     @classmethod
     def for_env(cls, env, **overrides) -> SOSTrackerAgent:
@@ -41,4 +50,9 @@ class SOSTrackerAgent:
 
     def predict(self, obs, info: dict) -> tuple[np.ndarray, Solution]:
         sol = self.controller.solve(info["reference"], info["free_region"])
+        if not sol.found and self._without_margin is not None:
+            plain = self._without_margin.solve(info["reference"], info["free_region"])
+            if plain.found:
+                plain.extras["margin_dropped"] = True
+                return plain.twist, plain
         return sol.twist, sol

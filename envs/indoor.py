@@ -52,7 +52,12 @@ class IndoorA1Env(PlanarNavEnv):
     speed to within a step of an obstacle and then be unable to stop. ``command_horizon``
     (0.25 s) asks the controllers built from this env (:func:`sos_safety.wrappers.config_for_env`)
     to certify each command held for that long, the whole swept motion, so the robot always keeps
-    room to brake.
+    room to brake. The trot also sways the trunk sideways by about +-0.1 m/s around the command
+    at the gait frequency; ``command_margin`` (2.5 cm) asks them to keep that much from every face
+    of the free region (:class:`agents.SOSTrackerAgent` drops it for a step when nothing moving
+    keeps it). Without it the sway carried the footprint into a box corner on one room in ten:
+    the region's margin, capped at the robot's own clearance once the robot is closer than it,
+    followed the creeping trunk down.
 
     ## Action Space
     ``Box(3)``, the commanded body twist ``(v_x, v_y, omega_z)`` in the heading frame, bounded by
@@ -88,6 +93,7 @@ class IndoorA1Env(PlanarNavEnv):
     | ``fall_height``, ``fall_tilt`` | 0.18, 0.5 | fall thresholds, m and rad |
     | ``command_horizon`` | 0.25 | s each command must stay safe when held (read by ``SafetyFilter``, |
     |  |  | ``SOSTrackerAgent``: the walking robot's braking time, see below) |
+    | ``command_margin`` | 0.025 | m commands keep from every region face (the trot's sway, see below) |
     | ``world_seed`` | None | fix the room (else drawn from the reset seed) |
     """
 
@@ -119,6 +125,7 @@ class IndoorA1Env(PlanarNavEnv):
         fall_height: float = 0.18,
         fall_tilt: float = 0.5,
         command_horizon: float = 0.25,
+        command_margin: float = 0.025,
         world_seed: int | None = None,
         render_mode: str | None = None,
     ):
@@ -156,6 +163,7 @@ class IndoorA1Env(PlanarNavEnv):
         self.fall_height = check_number("fall_height", fall_height)
         self.fall_tilt = check_number("fall_tilt", fall_tilt)
         self.command_horizon = check_number("command_horizon", command_horizon)
+        self.command_margin = check_number("command_margin", command_margin, allow_zero=True)
         if self.command_horizon < self.control_dt:
             raise ConfigError(
                 f"command_horizon must be at least control_dt = {self.control_dt} s, got {command_horizon}"

@@ -36,6 +36,9 @@ class SafetyFilterEnv(Protocol):
     safe when held. A kinematic robot needs one control period; a walking robot cannot change
     its velocity within one, so its env asks for its braking time and every command is then
     certified over that horizon (the whole swept motion), which keeps room to slow down.
+    Optionally ``command_margin`` (metres): clearance from every face that commands should keep,
+    for a robot whose body sways off the commanded motion (a trot's sideways sway); it becomes
+    ``ControllerConfig.margin``.
     """
 
     robot: Shape
@@ -47,7 +50,7 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
     """Controller settings matched to a :class:`SafetyFilterEnv`.
 
     ``dt`` is the env's control period (or its ``command_horizon`` when it has one) and the
-    limits are its action bounds
+    limits are its action bounds, ``margin`` its ``command_margin`` (0 when it has none)
     (``v_max = min(high[0], high[1])``: the program bounds ``|v|`` by a disk inside the box),
     the whole motion over the step is certified (``certify_sweep=True``), ``Q_p = diag(5, 2)``
     as in the paper and ``Q_R = I`` (the paper's 0.1 I lets the rectangle reach narrow gaps
@@ -66,6 +69,7 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
         "Q_p": np.diag([5.0, 2.0]),
         "Q_R": np.eye(4),
         "certify_sweep": True,
+        "margin": float(getattr(u, "command_margin", 0.0)),
     }
     settings.update(overrides)
     return ControllerConfig(**settings)

@@ -96,19 +96,13 @@ def test_controllers_certify_over_the_braking_horizon(env):
     cfg = config_for_env(env)
     assert cfg.dt == pytest.approx(0.25) and cfg.certify_sweep and cfg.sweep_substeps == 4
     assert cfg.v_max == 0.5 and cfg.omega_max == 1.0
+    assert cfg.margin == pytest.approx(0.025)  # the trot's sway
     with pytest.raises(ConfigError, match="command_horizon"):
         gym.make("SOSNav/IndoorA1-v0", command_horizon=0.01)
 
 
-# Seed 9: the walking robot drifts sideways faster than it follows the tracker's step changes
-# of lateral velocity (a 0.15-0.25 s lag of the trot's foot-placement loop) while it squeezes
-# past a box corner, and the free region's margin, capped at the robot's own clearance, lets
-# that drift ratchet into contact. Documented in the README ("IndoorA1-v0") and left open.
-KNOWN_CONTACT = pytest.mark.xfail(strict=True, reason="lateral drift of the trot ratchets into a box corner")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [*range(9), pytest.param(9, marks=KNOWN_CONTACT)])
+@pytest.mark.parametrize("seed", range(10))
 def test_sos_tracker_crosses_the_room(seed):
     env = gym.make("SOSNav/IndoorA1-v0")
     try:
@@ -120,5 +114,40 @@ def test_sos_tracker_crosses_the_room(seed):
         assert m["average_speed"] >= 0.3
         assert episode.uncertified_commands == 0
         assert math.isfinite(m["tracking_error"])
+    finally:
+        env.close()
+
+
+def test_tracker_drops_the_sway_margin_rather_than_freeze():
+    """In a box 1 cm larger than the robot on every side no pose keeps 2.5 cm from all faces: the
+    margin-keeping program can only stop, and the agent then solves the plain certified problem."""
+    from sos_safety import ControllerConfig, Polytope, Pose2D, certify, se2_exp
+
+    robot = Polygon.rectangle(0.63, 0.3)
+    A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    region = Polytope(A, np.array([0.325, 0.325, 0.16, 0.16]))
+    info = {"reference": Pose2D(0.3, 0.0, 0.0), "free_region": region}
+    agent = SOSTrackerAgent(robot, ControllerConfig(margin=0.025))
+    assert agent.controller.solve(info["reference"], region).status == "stopped"
+    twist, sol = agent.predict(None, info)
+    assert sol.found and sol.certified and sol.extras["margin_dropped"] and twist[0] > 0
+    assert certify(robot, region, se2_exp(twist, 0.1)).contained
+    # Without a margin there is no second program.
+    plain = SOSTrackerAgent(robot, ControllerConfig())
+    assert plain._without_margin is None
+
+
+def test_safety_filter_wraps_the_walking_robot():
+    from sos_safety import SafetyFilter
+
+    env = SafetyFilter(gym.make("SOSNav/IndoorA1-v0"))
+    try:
+        env.reset(seed=4)
+        rng = np.random.default_rng(0)
+        for _ in range(60):
+            _, _, terminated, _, info = env.step(rng.uniform(-1, 1, 3) * [0.5, 0.5, 1.0])
+            assert info["certified"] and not terminated
+        assert info["collisions"] == 0 and info["falls"] == 0
+        assert env.config.dt == pytest.approx(0.25) and env.config.margin == pytest.approx(0.025)
     finally:
         env.close()
