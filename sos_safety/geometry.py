@@ -223,7 +223,37 @@ class Shape(ABC):
         return np.all([f(pts) >= -tol for f in self.polynomials], axis=0)
 
 
-class Polygon(Shape):
+class AffineFaces:
+    """The shape interface of a convex polytope robot (polygon or polyhedron), given its
+    ``vertices``, unit outward face ``normals`` ``g_j`` and ``offsets`` ``h_j``: ``f_j = h_j - g_j^T x``
+    with constant SOS multipliers (Farkas' lemma, exact), and the support function from the
+    vertices."""
+
+    vertices: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+
+    @cached_property
+    def polynomials(self) -> tuple[Polynomial, ...]:
+        return tuple(Polynomial.linear(h, -g) for g, h in zip(self.normals, self.offsets, strict=True))
+
+    @property
+    def multiplier_half_degrees(self) -> tuple[int, ...]:
+        return (0,) * (1 + len(self.offsets))
+
+    @cached_property
+    def radius(self) -> float:
+        return float(np.linalg.norm(self.vertices, axis=1).max())
+
+    def support(self, directions: np.ndarray) -> np.ndarray:
+        return (np.asarray(directions) @ self.vertices.T).max(axis=-1)
+
+    def contains(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray:
+        pts = np.atleast_2d(np.asarray(points, dtype=float))
+        return np.all(pts @ self.normals.T <= self.offsets + tol, axis=1)
+
+
+class Polygon(AffineFaces, Shape):
     """A convex polygon given by its vertices ``(n, 2)`` in boundary order (either direction).
 
     As a semialgebraic set ``{x : h_j - g_j^T x >= 0}`` with one affine ``f_j`` per edge. The SOS
@@ -298,28 +328,8 @@ class Polygon(Shape):
         a = np.arange(6) * math.pi / 3
         return cls(np.stack([r * np.cos(a), r * np.sin(a)], axis=1))
 
-    # Shape interface ---------------------------------------------------------------------------
-    @cached_property
-    def polynomials(self) -> tuple[Polynomial, ...]:
-        return tuple(Polynomial.linear(h, -g) for g, h in zip(self.normals, self.offsets, strict=True))
-
-    @property
-    def multiplier_half_degrees(self) -> tuple[int, ...]:
-        return (0,) * (1 + len(self.vertices))
-
-    @cached_property
-    def radius(self) -> float:
-        return float(np.linalg.norm(self.vertices, axis=1).max())
-
-    def support(self, directions: np.ndarray) -> np.ndarray:
-        return (np.asarray(directions) @ self.vertices.T).max(axis=-1)
-
     def boundary(self, n: int = 256) -> np.ndarray:
         return self.vertices.copy()
-
-    def contains(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray:
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        return np.all(pts @ self.normals.T <= self.offsets + tol, axis=1)
 
     def __repr__(self) -> str:
         return f"Polygon({np.array2string(self.vertices, precision=4, separator=', ')})"

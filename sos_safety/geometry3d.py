@@ -21,7 +21,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from .exceptions import GeometryError, InputError
-from .geometry import Pose2D, Shape, _as_matrix, _normalize_halfplanes, _positive
+from .geometry import AffineFaces, Pose2D, Shape, _as_matrix, _normalize_halfplanes, _positive
 from .polynomials import Polynomial
 
 #: Relative tolerance below which a polyhedron's volume or inradius counts as zero.
@@ -197,7 +197,7 @@ class Shape3D(Shape):
         raise NotImplementedError  # pragma: no cover - every concrete shape overrides it
 
 
-class Polyhedron(Shape3D):
+class Polyhedron(AffineFaces, Shape3D):
     """A convex polyhedron: the convex hull of ``vertices`` ``(n, 3)``, every one a true vertex.
 
     As a semialgebraic set ``{x : h_j - g_j^T x >= 0}`` with one affine ``f_j`` per face, and
@@ -228,27 +228,8 @@ class Polyhedron(Shape3D):
         G, h = _normalize_halfplanes(G, h, "polyhedron")
         return cls(check_polyhedron(G, h, "polyhedron"))
 
-    @cached_property
-    def polynomials(self) -> tuple[Polynomial, ...]:
-        return tuple(Polynomial.linear(h, -g) for g, h in zip(self.normals, self.offsets, strict=True))
-
-    @property
-    def multiplier_half_degrees(self) -> tuple[int, ...]:
-        return (0,) * (1 + len(self.offsets))
-
-    @cached_property
-    def radius(self) -> float:
-        return float(np.linalg.norm(self.vertices, axis=1).max())
-
-    def support(self, directions: np.ndarray) -> np.ndarray:
-        return (np.asarray(directions) @ self.vertices.T).max(axis=-1)
-
     def boundary(self, n: int = 2048) -> np.ndarray:
         return self.vertices.copy()
-
-    def contains(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray:
-        pts = np.atleast_2d(np.asarray(points, dtype=float))
-        return np.all(pts @ self.normals.T <= self.offsets + tol, axis=1)
 
     def __repr__(self) -> str:
         return f"Polyhedron({self.vertices.shape[0]} vertices, {self.offsets.size} faces)"
