@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import ClassVar
 
 import gymnasium as gym
@@ -168,6 +168,21 @@ class PlanarNavEnv(gym.Env):
     # ------------------------------------------------------------------------------------------
     def _make_world(self, rng: np.random.Generator) -> World:
         raise NotImplementedError
+
+    def _set_world_seed(self, world_seed: int | None) -> None:
+        """Validate and keep ``world_seed``: with one, every reset gets the same world."""
+        if world_seed is not None and (not isinstance(world_seed, int) or isinstance(world_seed, bool)):
+            raise ConfigError(f"world_seed must be an integer or None, got {world_seed!r}")
+        self.world_seed = world_seed
+        self._fixed_world: World | None = None
+
+    def _seeded_world(self, rng: np.random.Generator, draw: Callable[[np.random.Generator], World]) -> World:
+        """``draw(rng)``, or with ``world_seed`` the one world drawn from that seed (kept)."""
+        if self.world_seed is None:
+            return draw(rng)
+        if self._fixed_world is None:
+            self._fixed_world = draw(np.random.default_rng(self.world_seed))
+        return self._fixed_world
 
     def _on_build(self) -> None:
         """Called after the scene is built for a new world (subclasses add bodies here)."""

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from sos_safety import ConfigError, Shape
+from sos_safety import Shape
 
 from .base import PlanarNavEnv
 from .worlds import World, check_forest_options, forest_world
@@ -138,8 +138,7 @@ class ForestEnv(PlanarNavEnv):
             goal_bonus=goal_bonus,
             render_mode=render_mode,
         )
-        if world_seed is not None and (not isinstance(world_seed, int) or isinstance(world_seed, bool)):
-            raise ConfigError(f"world_seed must be an integer or None, got {world_seed!r}")
+        self._set_world_seed(world_seed)
         self._forest_options = {
             "length": length,
             "width": width,
@@ -148,15 +147,7 @@ class ForestEnv(PlanarNavEnv):
             "min_gap": min_gap,
             "route_clearance": self.effective_margin + 0.02,
         }
-        self.world_seed = world_seed
-        self._fixed_world: World | None = None
         check_forest_options(**self._forest_options)  # a bad option fails at construction
 
     def _make_world(self, rng: np.random.Generator) -> World:
-        if self.world_seed is not None:
-            if self._fixed_world is None:
-                self._fixed_world = forest_world(
-                    np.random.default_rng(self.world_seed), self.robot, **self._forest_options
-                )
-            return self._fixed_world
-        return forest_world(rng, self.robot, **self._forest_options)
+        return self._seeded_world(rng, lambda g: forest_world(g, self.robot, **self._forest_options))

@@ -12,7 +12,7 @@ import pybullet_data
 from sos_safety import ConfigError, Pose2D, Shape, se2_exp
 from sos_safety.geometry import wrap_angle
 
-from .a1 import A1Robot, TwistTrackingController
+from .a1 import A1Robot, A1State, TwistTrackingController
 from .base import PlanarNavEnv
 from .options import check_number
 from .scene import ROBOT_GROUP
@@ -156,8 +156,7 @@ class IndoorA1Env(PlanarNavEnv):
             goal_bonus=goal_bonus,
             render_mode=render_mode,
         )
-        if world_seed is not None and (not isinstance(world_seed, int) or isinstance(world_seed, bool)):
-            raise ConfigError(f"world_seed must be an integer or None, got {world_seed!r}")
+        self._set_world_seed(world_seed)
         self.physics_dt = 1.0 / physics_rate
         self.substeps = int(round(substeps))
         self.fall_height = check_number("fall_height", fall_height)
@@ -175,8 +174,6 @@ class IndoorA1Env(PlanarNavEnv):
             "box_size": tuple(box_size),
             "route_clearance": self.effective_margin + 0.02,
         }
-        self.world_seed = world_seed
-        self._fixed_world: World | None = None
         self.a1: A1Robot | None = None
         self.gait: TwistTrackingController | None = None
         self.falls = 0
@@ -188,13 +185,7 @@ class IndoorA1Env(PlanarNavEnv):
         indoor_world(np.random.default_rng(0), self.robot, **self._room_options)
 
     def _make_world(self, rng: np.random.Generator) -> World:
-        if self.world_seed is not None:
-            if self._fixed_world is None:
-                self._fixed_world = indoor_world(
-                    np.random.default_rng(self.world_seed), self.robot, **self._room_options
-                )
-            return self._fixed_world
-        return indoor_world(rng, self.robot, **self._room_options)
+        return self._seeded_world(rng, lambda g: indoor_world(g, self.robot, **self._room_options))
 
     # ------------------------------------------------------------------------------------------
     # PlanarNavEnv hooks
@@ -225,10 +216,11 @@ class IndoorA1Env(PlanarNavEnv):
             t += self.physics_dt
         for _ in range(int(round(SETTLE_TIME / self.physics_dt))):
             self._physics_step()
-        if self._has_fallen():  # reported, and the first step ends the episode
+        self._state = self.a1.read_state()
+        if self._has_fallen(self._state):  # reported, and the first step ends the episode
             logger.warning("the A1 is down after standing up at reset")
             self._fell, self.falls = True, 1
-        pose = self._trunk_pose()
+        pose = self._trunk_pose(self._state)
         self._scene.set_robot_pose(pose)  # the footprint prism: collision geometry, not the A1
         return pose
 
@@ -242,11 +234,12 @@ class IndoorA1Env(PlanarNavEnv):
             self._physics_step()
             st = self.a1.read_state()
             measured += (st.velocity_yaw[0], st.velocity_yaw[1], st.omega_world[2])
+        self._state = st  # the state after the period: fall check, pose and info all read it
         self._measured = measured / self.substeps
         self.sim_time += self.substeps * self.physics_dt
-        self._fell = self._has_fallen() and self.falls == 0
+        self._fell = self._has_fallen(st) and self.falls == 0
         self.falls += int(self._fell)
-        pose = self._trunk_pose()
+        pose = self._trunk_pose(st)
         self._scene.set_robot_pose(pose)
         # How far the walked step is from the commanded one: what the free region's margin absorbs.
         self._motion_error = math.hypot(pose.x - planned.x, pose.y - planned.y) + self.robot.radius * abs(
@@ -258,7 +251,7 @@ class IndoorA1Env(PlanarNavEnv):
         return self._fell
 
     def _robot_info(self) -> dict:
-        st = self.a1.read_state()
+        st = self._state
         return {
             "fell": bool(self._fell),
             "falls": self.falls,
@@ -275,12 +268,11 @@ class IndoorA1Env(PlanarNavEnv):
         self.gait.step()
         p.stepSimulation(physicsClientId=self._scene.client)
 
-    def _trunk_pose(self) -> Pose2D:
-        st = self.a1.read_state()
+    @staticmethod
+    def _trunk_pose(st: A1State) -> Pose2D:
         return Pose2D(float(st.origin[0]), float(st.origin[1]), float(st.rpy[2]))
 
-    def _has_fallen(self) -> bool:
-        st = self.a1.read_state()
+    def _has_fallen(self, st: A1State) -> bool:
         return bool(
             st.position[2] < self.fall_height or abs(st.rpy[0]) > self.fall_tilt or abs(st.rpy[1]) > self.fall_tilt
         )
