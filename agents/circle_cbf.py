@@ -43,7 +43,9 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-from sos_safety import InputError, Pose2D
+from sos_safety import Pose2D
+
+from .fields import check_observation, point_jacobian
 
 logger = logging.getLogger(__name__)
 
@@ -182,7 +184,7 @@ class CircleCBFAgent:
             keep = np.argsort(dist)[: self.max_points]
             D, dist = D[keep], dist[keep]
             h = dist**2 - (r + self.margin) ** 2
-            J = np.array([[1.0, 0.0, -c[1]], [0.0, 1.0, c[0]]])
+            J = point_jacobian(c)
             rows.append(2.0 * D @ J)
             rhs.append(self.gamma * h)
         if not rows:
@@ -214,11 +216,7 @@ class CircleCBFAgent:
 
     def predict(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, CBFDiagnostics]:
         """Filter the nominal twist against the lidar returns of ``obs``."""
-        o = np.asarray(obs, dtype=float).reshape(-1)
-        if o.shape != (self.n_beams + 11,):
-            raise InputError(f"observation must have {self.n_beams + 11} entries, got {o.shape}")
-        if not np.all(np.isfinite(o)):
-            raise InputError("observation contains NaN or inf")
+        o = check_observation(obs, self.n_beams)
         reference = Pose2D.coerce(info["reference"], "info['reference']")
         if isinstance(self.nominal, str):
             u_nom = self.proportional(reference)

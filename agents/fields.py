@@ -232,3 +232,22 @@ class LocalGridBuilder:
     def build(self, ranges: np.ndarray, goal: np.ndarray) -> LocalFields:
         """Occupancy from ``ranges``, then the SDF and the GDF towards ``goal`` (body frame)."""
         return self.fields_from_state(self.occupancy(ranges), goal)
+
+
+def point_jacobian(p: np.ndarray) -> np.ndarray:
+    """Velocity Jacobian of a body point ``p``.
+
+    ``dp/dt = v_xy + omega x p = [I2 | (-p_y, p_x)^T] (v_x, v_y, omega)``.
+    """
+    return np.array([[1.0, 0.0, -p[1]], [0.0, 1.0, p[0]]])
+
+
+def check_observation(obs: np.ndarray, n_beams: int) -> np.ndarray:
+    """The sos-nav observation (``n_beams`` lidar ranges, then 11 entries) as a float vector;
+    raises :class:`~sos_safety.InputError` on a wrong size or NaN/inf."""
+    o = np.asarray(obs, dtype=float).reshape(-1)
+    if o.shape != (n_beams + 11,):
+        raise InputError(f"observation must have {n_beams + 11} entries, got {o.shape}")
+    if not np.all(np.isfinite(o)):
+        raise InputError("observation contains NaN or inf")
+    return o

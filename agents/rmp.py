@@ -47,10 +47,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sos_safety import InputError, Pose2D
+from sos_safety import Pose2D
 from sos_safety.geometry import wrap_angle
 
-from .fields import LocalFields, LocalGridBuilder
+from .fields import LocalFields, LocalGridBuilder, check_observation, point_jacobian
 
 logger = logging.getLogger(__name__)
 
@@ -98,14 +98,6 @@ def logistic(d: float, offset: float, steepness: float) -> float:
 def inverse_logistic(d: float, offset: float, steepness: float) -> float:
     """``1 - logistic(d)``: 1 for small ``d``, 0 for large."""
     return 1.0 - logistic(d, offset, steepness)
-
-
-def point_jacobian(p: np.ndarray) -> np.ndarray:
-    """Velocity Jacobian of a body point ``p``.
-
-    ``dp/dt = v_xy + omega x p = [I2 | (-p_y, p_x)^T] (v_x, v_y, omega)``.
-    """
-    return np.array([[1.0, 0.0, -p[1]], [0.0, 1.0, p[0]]])
 
 
 def se2_log(pose: Pose2D) -> np.ndarray:
@@ -273,11 +265,7 @@ class RMPAgent:
 
     def predict(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, RMPDiagnostics]:
         """The RMP command for one observation (``info["reference"]`` is the local goal)."""
-        o = np.asarray(obs, dtype=float).reshape(-1)
-        if o.shape != (self.n_beams + 11,):
-            raise InputError(f"observation must have {self.n_beams + 11} entries, got {o.shape}")
-        if not np.all(np.isfinite(o)):
-            raise InputError("observation contains NaN or inf")
+        o = check_observation(obs, self.n_beams)
         goal = Pose2D.coerce(info["reference"], "info['reference']")
         twist = o[-3:]
         t0 = time.perf_counter()
