@@ -178,7 +178,8 @@ class SpatialSolver:
             return [np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0])]
         out = [np.zeros(3)]
         if sol is not None and np.all(np.isfinite(sol.omega)):
-            if np.linalg.norm(sol.omega) > 1e-6:
+            # A first moment of norm >= 0.5 is the relaxation's point, already tried by _attempts.
+            if 1e-6 < np.linalg.norm(sol.omega) < 0.5:
                 out.append(sol.omega)
             evals, evecs = np.linalg.eigh(0.5 * (sol.second + sol.second.T))
             for k in (2, 1):
