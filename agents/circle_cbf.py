@@ -25,10 +25,11 @@ then the QP's minimizer) without calling the solver. Only the ``max_points`` ret
 stops (zero twist) and the status is ``"infeasible"`` (``"solver_error"``).
 
 The nominal twist ``u_nom`` comes by default from a proportional tracker towards
-``info["reference"]`` (``nominal="proportional"``): ``u = (k_v x_r, k_v y_r, k_w theta_r)`` with the
-translation scaled down (direction kept) to the action box and ``omega`` clipped, ``k_v = 1 /s``,
-``k_w = 1.5 /s``. ``nominal="sos"`` uses :class:`agents.SOSTrackerAgent` instead (its twist is
-already certified, so the filter then rarely acts). The filter is not certified against the
+``info["reference"]`` (``nominal="proportional"``): ``u = (k_v x_r, k_v y_r, k_w theta_r)``,
+``k_v = 1 /s``, ``k_w = 1.5 /s``, with the translation scaled into ``|v| <= v_max`` (our
+controller's speed limit) and ``omega`` clipped. ``nominal="sos"`` uses
+:class:`agents.SOSTrackerAgent` instead (its twist is already certified, so the filter then
+rarely acts). The filter is not certified against the
 true footprint: ``certified=False``.
 """
 
@@ -45,7 +46,7 @@ from scipy import sparse
 
 from sos_safety import Pose2D
 
-from .fields import check_observation, point_jacobian
+from .fields import check_observation, limit_twist, point_jacobian
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +84,7 @@ class CBFDiagnostics:
     nominal: np.ndarray
     A: np.ndarray  # the CBF rows (without the box), A u <= b
     b: np.ndarray
+    map_time: float = 0.0  # lidar ranges to body-frame points
     certified: bool = False
 
 
@@ -130,6 +132,7 @@ class CircleCBFAgent:
             raise ValueError(f"nominal must be 'proportional' or an agent with predict(), got {nominal!r}")
         self.n_beams, self.lidar_range = int(n_beams), float(lidar_range)
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        self.v_max = float(min(self.high[0], self.high[1]))
         self.gamma, self.margin = float(gamma), float(margin)
         self.sensing_radius, self.max_points = float(sensing_radius), int(max_points)
         self.W = np.diag([1.0, 1.0, float(omega_weight)])
@@ -164,11 +167,9 @@ class CircleCBFAgent:
 
     # ------------------------------------------------------------------------------------------
     def proportional(self, reference: Pose2D) -> np.ndarray:
-        """``(k_v x, k_v y, k_w yaw)`` of the body-frame reference, scaled/clipped into the box."""
+        """``(k_v x, k_v y, k_w yaw)`` of the body-frame reference, limited by :func:`limit_twist`."""
         v = self.k_v * reference.translation
-        scale = max(1.0, float(np.max(np.abs(v) / self.high[:2])))
-        w = float(np.clip(self.k_w * reference.yaw, self.low[2], self.high[2]))
-        return np.array([v[0] / scale, v[1] / scale, w])
+        return limit_twist((v[0], v[1], self.k_w * reference.yaw), self.v_max, self.low[2], self.high[2])
 
     def constraints(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """CBF rows ``A u <= b`` for body-frame obstacle points ``(N, 2)`` (nearest per circle)."""
@@ -222,10 +223,11 @@ class CircleCBFAgent:
             u_nom = self.proportional(reference)
         else:
             u_nom = np.asarray(self.nominal.predict(obs, info)[0], dtype=float)
+        t0 = time.perf_counter()
         r = o[: self.n_beams]
         hit = r < self.lidar_range - 1e-6
         points = np.stack([np.cos(self._angles[hit]), np.sin(self._angles[hit])], axis=1) * r[hit, None]
-        t0 = time.perf_counter()
+        t1 = time.perf_counter()
         u, status, A, b = self.filter(u_nom, points)
-        dt = time.perf_counter() - t0
-        return u, CBFDiagnostics(solve_time=dt, status=status, nominal=u_nom, A=A, b=b)
+        t2 = time.perf_counter()
+        return u, CBFDiagnostics(solve_time=t2 - t1, status=status, nominal=u_nom, A=A, b=b, map_time=t1 - t0)

@@ -242,6 +242,15 @@ def point_jacobian(p: np.ndarray) -> np.ndarray:
     return np.array([[1.0, 0.0, -p[1]], [0.0, 1.0, p[0]]])
 
 
+def limit_twist(u: np.ndarray, v_max: float, omega_low: float, omega_high: float) -> np.ndarray:
+    """``u = (v_x, v_y, omega)`` with the translation scaled (direction kept) into ``|v| <= v_max``
+    and ``omega`` clipped: the speed limit the certified controller obeys, for the baselines."""
+    u = np.asarray(u, dtype=float)
+    speed = math.hypot(u[0], u[1])
+    scale = v_max / speed if speed > v_max else 1.0
+    return np.array([u[0] * scale, u[1] * scale, min(max(u[2], omega_low), omega_high)])
+
+
 def check_observation(obs: np.ndarray, n_beams: int) -> np.ndarray:
     """The sos-nav observation (``n_beams`` lidar ranges, then 11 entries) as a float vector;
     raises :class:`~sos_safety.InputError` on a wrong size or NaN/inf."""

@@ -8,8 +8,10 @@ its own task space, a Jacobian ``J_i`` from se(2) to that space and a metric ``M
 
     a* = (sum_i w_i J_i^T M_i J_i)^+ sum_i w_i J_i^T M_i a_i,
 
-and the command is the twist ``v = a* * 1 s``, clipped to the action box. ``w_i`` are the
-preset's weights (:data:`PRESETS`). Every metric is ``activation * base`` with the activation
+and the command is the twist ``v = a* * 1 s``, with its translation scaled into the disk
+``|v_xy| <= v_max`` (the speed limit our controller obeys) and ``omega`` clipped. As in the
+authors' system it is recomputed at ``rate_hz = 10`` and held in between (the env steps at
+50 Hz). ``w_i`` are the preset's weights (:data:`PRESETS`). Every metric is ``activation * base`` with the activation
 floored at ``ACTIVATION_FLOOR = 0.01``; ``logistic(d; o, k) = 1 / (1 + exp(-k (d - o)))`` and
 ``inverse_logistic = 1 - logistic``.
 
@@ -30,8 +32,14 @@ local goal = ``info["reference"]``):
 * ``sdf_obstacle_damping`` at each control point: ``a = +(0.1 / d) n`` (a push *away* from the
   obstacle, i.e. along ``n``), same Jacobian and metric.
 
-Control points: the centre (radius 0.35 m) and the four footprint bounding-box corners
-``(+-L/2, +-W/2)`` (radius 0.36 m).
+Control points: the centre and the four footprint bounding-box corners ``(+-L/2, +-W/2)``.
+Their radii are scaled to the robot, as the authors scaled theirs to ANYmal: the centre's is half
+the footprint's width plus ``clearance`` and each corner's is ``clearance`` (0.02 m), so the
+control points' disks cover the body's sides and corners. The authors' own radii (0.35 m and
+0.36 m around the corners) describe a robot about 0.7 m wide; on the 0.3 m x 0.63 m rectangle
+they inflate the body to about 1.35 m x 1.0 m, every 0.4-1 m forest gap reads as blocked, all
+obstacle distances sit at the 0.01 m floor and the robot creeps (measured: 0 of 4 forest runs
+reached the goal in 180 s; with the scaled radii 2 of 2 did, in 75-94 s).
 
 This controller is **not certified**: :meth:`RMPAgent.predict` reports ``certified=False``, so
 :func:`agents.rollout.rollout` counts every moving command as uncertified; that is expected for
@@ -43,14 +51,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from sos_safety import Pose2D
 from sos_safety.geometry import wrap_angle
 
-from .fields import LocalFields, LocalGridBuilder, check_observation, point_jacobian
+from .fields import LocalFields, LocalGridBuilder, check_observation, limit_twist, point_jacobian
 
 logger = logging.getLogger(__name__)
 
@@ -147,8 +155,8 @@ class ControlPoint:
 class RMPDiagnostics:
     """What :meth:`RMPAgent.predict` reports (the rollout reads ``solve_time``, ``status``, ``certified``)."""
 
-    solve_time: float
-    map_time: float
+    solve_time: float | None
+    map_time: float | None
     acceleration: np.ndarray
     status: str = "ok"
     certified: bool = False
@@ -162,9 +170,13 @@ class RMPAgent:
         robot_vertices: footprint vertices ``(K, 2)`` in the body frame (control points are the
             corners of their bounding box).
         n_beams, lidar_range: the lidar layout of the observation.
-        low, high: the action box.
+        low, high: the action box; ``|v_xy|`` is limited to ``min(high[:2])``.
         weights: policy weights ``w_i`` (a :data:`PRESETS` entry).
-        center_radius, corner_radius: control-point radii, metres (0.35, 0.36).
+        clearance: corner radius and the centre radius beyond the half width, metres (0.02).
+        center_radius, corner_radius: explicit control-point radii, metres (override ``clearance``).
+        control_dt: the env's control period, s; with ``rate_hz`` the command is recomputed every
+            ``round(1 / (rate_hz control_dt))`` calls and held in between (``None``: every call).
+        rate_hz: the RMP update rate (10 Hz, as in the authors' system).
         resolution, half_size: local grid cell size and half width, metres (0.05, 3).
     """
 
@@ -187,8 +199,11 @@ class RMPAgent:
         high: np.ndarray,
         weights: dict[str, float],
         *,
-        center_radius: float = 0.35,
-        corner_radius: float = 0.36,
+        clearance: float = 0.02,
+        center_radius: float | None = None,
+        corner_radius: float | None = None,
+        control_dt: float | None = None,
+        rate_hz: float = 10.0,
         resolution: float = 0.05,
         half_size: float = 3.0,
     ):
@@ -198,12 +213,31 @@ class RMPAgent:
         unknown = set(weights) - set(self.GAINS)
         if unknown:
             raise ValueError(f"unknown policy weights {sorted(unknown)}; known: {sorted(self.GAINS)}")
+        for name, value in (
+            ("clearance", clearance),
+            ("center_radius", center_radius),
+            ("corner_radius", corner_radius),
+        ):
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite value >= 0, got {value!r}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be positive, got {rate_hz!r}")
+        if control_dt is not None and not (math.isfinite(control_dt) and control_dt > 0):
+            raise ValueError(f"control_dt must be positive, got {control_dt!r}")
         self.n_beams = int(n_beams)
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        self.v_max = float(min(self.high[0], self.high[1]))
         self.weights = dict(weights)
         lo, hi = V.min(axis=0), V.max(axis=0)
         mid = 0.5 * (lo + hi)
         half = 0.5 * (hi - lo)
+        if center_radius is None:
+            center_radius = float(half.min()) + clearance
+        if corner_radius is None:
+            corner_radius = clearance
+        self.hold_steps = 1 if control_dt is None else max(1, int(round(1.0 / (rate_hz * control_dt))))
+        self._held: tuple[np.ndarray, RMPDiagnostics] | None = None
+        self._calls = 0
         self.control_points = [ControlPoint(mid, center_radius)] + [
             ControlPoint(mid + np.array([sx * half[0], sy * half[1]]), corner_radius)
             for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -219,6 +253,7 @@ class RMPAgent:
         from envs.robots import footprint_polygon
 
         u = env.unwrapped
+        kwargs.setdefault("control_dt", u.control_dt)
         return cls(
             footprint_polygon(u.robot),
             u._lidar.n_beams,
@@ -228,6 +263,10 @@ class RMPAgent:
             PRESETS[preset],
             **kwargs,
         )
+
+    def reset(self) -> None:
+        """Forget the held command (call at the start of an episode)."""
+        self._held, self._calls = None, 0
 
     # ------------------------------------------------------------------------------------------
     def policies(self, fields: LocalFields, goal: Pose2D, twist: np.ndarray) -> list[PolicyTerm]:
@@ -264,8 +303,17 @@ class RMPAgent:
         return terms
 
     def predict(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, RMPDiagnostics]:
-        """The RMP command for one observation (``info["reference"]`` is the local goal)."""
+        """The RMP command for one observation (``info["reference"]`` is the local goal).
+
+        Between updates (``hold_steps``) the last command is returned with ``status="held"`` and
+        ``solve_time = map_time = None``, so that per-update timings are not diluted.
+        """
         o = check_observation(obs, self.n_beams)
+        due = self._held is None or self._calls % self.hold_steps == 0
+        self._calls += 1
+        if not due:
+            action, diag = self._held
+            return action.copy(), replace(diag, solve_time=None, map_time=None, status="held", terms=[])
         goal = Pose2D.coerce(info["reference"], "info['reference']")
         twist = o[-3:]
         t0 = time.perf_counter()
@@ -275,5 +323,7 @@ class RMPAgent:
         acc = resolve(terms, self.weights)
         t2 = time.perf_counter()  # solve_time: policy evaluation and the metric-weighted resolution
         self.map_times.append(t1 - t0)
-        action = np.clip(acc * 1.0, self.low, self.high)
-        return action, RMPDiagnostics(solve_time=t2 - t1, map_time=t1 - t0, acceleration=acc, terms=terms)
+        action = limit_twist(acc * 1.0, self.v_max, self.low[2], self.high[2])
+        diag = RMPDiagnostics(solve_time=t2 - t1, map_time=t1 - t0, acceleration=acc, terms=terms)
+        self._held = (action, diag)
+        return action.copy(), diag

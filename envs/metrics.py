@@ -10,7 +10,8 @@ Definitions (per run):
 * **average speed**: path length over traversing time, m/s; **falls** (legged robots);
 * **eta** ``= D_a / D_s``: driven path length over the straight start-goal distance;
 * **traversing time**: simulated seconds until the goal was reached (or the episode ended);
-* **map processing time**: free-region extraction per step (``info["timings"]["free_region"]``), ms;
+* **map processing time**: per step, the free-region extraction (``info["timings"]["free_region"]``),
+  or what the agent reports as its own map processing (the RMP baseline's SDF/GDF), ms;
 * **optimization time**: the controller's solve time per step (reported by the agent), ms.
 """
 
@@ -43,8 +44,12 @@ class EpisodeRecorder:
     start: np.ndarray | None = None
     goal: np.ndarray | None = None
 
-    def add(self, info: dict, solve_time: float | None = None) -> None:
-        """Record one step's ``info`` (and the controller's solve time for it, if any)."""
+    def add(self, info: dict, solve_time: float | None = None, map_time: float | None | str = "env") -> None:
+        """Record one step's ``info`` and the controller's solve time for it, if any.
+
+        ``map_time="env"`` records the env's free-region time as the map processing; an agent
+        with its own map passes its time instead (``None``: no map was processed this step).
+        """
         pose = info["pose"]
         p = pose.translation
         if self.start is None:
@@ -54,7 +59,12 @@ class EpisodeRecorder:
         path = info.get("local_path")
         if path is not None and len(path) >= 2:
             self.path_distances.append(Polyline(path).project(p)[1])
-        self.map_times.append(info["timings"]["free_region"])
+        if isinstance(map_time, str):
+            if map_time != "env":
+                raise ValueError(f"map_time must be a number, None or 'env', got {map_time!r}")
+            map_time = info["timings"]["free_region"]
+        if map_time is not None:
+            self.map_times.append(map_time)
         self.clearances.append(info["clearance"])
         if solve_time is not None:
             self.solve_times.append(solve_time)

@@ -163,3 +163,49 @@ def test_bad_input():
 def test_for_env_unknown_preset():
     with pytest.raises(ValueError, match="preset"):
         RMPAgent.for_env(None, preset="reckless")
+
+
+def test_control_point_radii_scale_with_the_footprint():
+    agent = RMPAgent(RECT, N_BEAMS, 5.0, LOW, HIGH, PRESETS["aggressive"], clearance=0.02)
+    centre, *corners = agent.control_points
+    assert centre.radius == pytest.approx(0.15 + 0.02)  # half the 0.3 m width plus the clearance
+    assert {tuple(np.round(c.position, 6)) for c in corners} == {tuple(v) for v in RECT}
+    assert all(c.radius == pytest.approx(0.02) for c in corners)
+    # the disks of the centre and the corners reach every side of the body
+    explicit = RMPAgent(RECT, N_BEAMS, 5.0, LOW, HIGH, PRESETS["aggressive"], center_radius=0.35, corner_radius=0.36)
+    assert [c.radius for c in explicit.control_points] == [0.35] + [0.36] * 4
+    with pytest.raises(ValueError, match="clearance"):
+        RMPAgent(RECT, N_BEAMS, 5.0, LOW, HIGH, PRESETS["aggressive"], clearance=-0.1)
+
+
+def test_command_is_recomputed_at_rate_hz_and_held_between():
+    agent = RMPAgent(RECT, N_BEAMS, 5.0, LOW, HIGH, PRESETS["aggressive"], control_dt=0.02, rate_hz=10.0)
+    assert agent.hold_steps == 5
+    free = np.concatenate([np.full(N_BEAMS, 5.0), np.zeros(11)])
+    wall = np.concatenate([wall_ranges(0.5), np.zeros(11)])
+    first, d0 = agent.predict(free, {"reference": Pose2D(1.0, 0.0, 0.0)})
+    statuses = [d0.status]
+    for _ in range(4):  # the world changed, but the held command stays until the next update
+        a, d = agent.predict(wall, {"reference": Pose2D(0.0, 1.0, 0.0)})
+        np.testing.assert_array_equal(a, first)
+        assert d.solve_time is None and d.map_time is None
+        statuses.append(d.status)
+    a, d = agent.predict(wall, {"reference": Pose2D(0.0, 1.0, 0.0)})
+    assert statuses == ["ok"] + ["held"] * 4 and d.status == "ok" and not np.allclose(a, first)
+    assert len(agent.map_times) == 2
+    agent.reset()
+    again, d = agent.predict(free, {"reference": Pose2D(1.0, 0.0, 0.0)})
+    assert d.status == "ok"
+    np.testing.assert_allclose(again, first)
+
+
+def test_translation_is_limited_to_the_speed_disk():
+    agent = make_agent()
+    obs = np.concatenate([np.full(N_BEAMS, 5.0), np.zeros(11)])
+    action, diag = agent.predict(obs, {"reference": Pose2D(2.0, 2.0, 0.0)})  # diagonal goal: box corner
+    assert np.hypot(*diag.acceleration[:2]) > 0.5
+    assert np.hypot(action[0], action[1]) == pytest.approx(0.5)
+    # the direction is kept
+    np.testing.assert_allclose(
+        action[:2] / np.hypot(*action[:2]), diag.acceleration[:2] / np.hypot(*diag.acceleration[:2])
+    )

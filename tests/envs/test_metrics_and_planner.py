@@ -43,6 +43,16 @@ def test_metrics_of_a_run_parallel_to_the_path():
     )
 
 
+def test_agent_map_time_replaces_the_free_region_time():
+    rec = EpisodeRecorder(control_dt=0.02)
+    rec.add(_info(0.0, 0.0, t_map=9e-3))  # the env's free-region time ("env", the default)
+    rec.add(_info(0.1, 0.0, t_map=9e-3), solve_time=1e-3, map_time=0.05)  # the agent's own map
+    rec.add(_info(0.2, 0.0, t_map=9e-3), solve_time=None, map_time=None)  # a held command: no map
+    assert episode_metrics(rec)["map_processing_ms"] == pytest.approx({"min": 9.0, "max": 50.0, "avg": 29.5})
+    with pytest.raises(ValueError, match="map_time"):
+        rec.add(_info(0.3, 0.0), map_time="lidar")
+
+
 def test_tracking_error_is_rms_and_collisions_spoil_success():
     rec = EpisodeRecorder(control_dt=0.02)
     ys = [0.0, 0.3, -0.4, 0.0]
