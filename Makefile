@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(PY) scripts/navigate.py --env lturn --robots all --workers 2
 
 test: $(STAMP)
-	$(PY) -m ruff check sos_safety envs agents scripts tests
+	$(PY) -m ruff check sos_safety envs agents sos_nav scripts tests
 	$(PY) -m pytest
 
 test-slow: $(STAMP)
@@ -26,7 +26,7 @@ test-slow: $(STAMP)
 bench: demo
 
 lint: $(STAMP)
-	$(PY) -m ruff check sos_safety envs agents scripts tests
+	$(PY) -m ruff check sos_safety envs agents sos_nav scripts tests
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

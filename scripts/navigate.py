@@ -1,129 +1,54 @@
-"""Drive the SOS tracker through the L-turn or the forest and report the paper's metrics.
+"""Drive any method (the SOS tracker by default) through the L-turn, the forest or the A1 room.
 
 Examples::
 
     python scripts/navigate.py --env lturn --robots all          # the five shapes round the corner
     python scripts/navigate.py --env forest --seeds 10 --workers 2
+    python scripts/navigate.py --env forest --method rmp_aggressive --seeds 3
     python scripts/navigate.py --env indoor --seeds 10 --workers 2  # the walking A1
 
 Writes ``<out>/<name>.md``, ``.csv`` and ``.png`` (trajectories with footprints) and prints the
-table. Every run is an independent process-level job (``--workers``).
+summary. Runs are independent jobs of :mod:`sos_nav.evaluation` (``--workers``, ``--backend``).
+The paper's tables come from ``sos-nav lturn / forest / a1`` (:mod:`sos_nav.experiments`).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import multiprocessing as mp
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_utils import plot_trajectories, write_csv  # noqa: E402
+from sos_nav.evaluation import BACKENDS, METHODS, WORLDS, make_jobs, parse_env_args, run_jobs
+from sos_nav.reports import markdown_table, plot_trajectories, run_rows, track, write_csv
 
-ENV_IDS = {"lturn": "SOSNav/LTurn-v0", "forest": "SOSNav/Forest-v0", "indoor": "SOSNav/IndoorA1-v0"}
 ROBOTS = ("rectangle", "triangle", "diamond", "hexagon", "ellipse")
 
 
-def run_one(job: tuple[str, str, int, dict, int | None]) -> dict:
-    """One episode (in a worker process): returns metrics, poses and the world for plotting."""
-    import gymnasium as gym
-
-    import envs  # noqa: F401  (registers the ids)
-    from agents import SOSTrackerAgent
-    from agents.rollout import rollout
-
-    env_id, robot, seed, env_kwargs, max_steps = job
-    env = gym.make(env_id, robot=robot, **env_kwargs)
-    try:
-        agent = SOSTrackerAgent.for_env(env)
-        t0 = time.perf_counter()
-        episode = rollout(env, agent, seed=seed, max_steps=max_steps)
-        wall = time.perf_counter() - t0
-        world = env.unwrapped.world
-        return {
-            "robot": robot,
-            "seed": seed,
-            "metrics": episode.metrics,
-            "statuses": episode.statuses,
-            "uncertified": episode.uncertified_commands,
-            "poses": episode.poses,
-            "wall_time": wall,
-            "circles": np.asarray(world.map.circles),
-            "boxes": np.asarray(world.map.boxes),
-            "bounds": world.map.bounds,
-            "footprint": env.unwrapped._footprint,
-            "goal": world.goal.as_array(),
-        }
-    finally:
-        env.close()
-
-
-def _row(result: dict) -> dict:
-    m = result["metrics"]
-    return {
-        "robot": result["robot"],
-        "seed": result["seed"],
-        "success": int(m["success"]),
-        "collisions": m["collisions"],
-        "tracking_error_m": round(m["tracking_error"], 4),
-        "eta": round(m["eta"], 4),
-        "traversing_time_s": round(m["traversing_time"], 2),
-        "average_speed_m_s": round(m["average_speed"], 3),
-        "falls": m["falls"],
-        "optimization_avg_ms": round(m["optimization_ms"]["avg"], 3),
-        "optimization_max_ms": round(m["optimization_ms"]["max"], 3),
-        "map_processing_avg_ms": round(m["map_processing_ms"]["avg"], 3),
-        "min_clearance_m": round(m["min_clearance"], 4),
-        "uncertified_commands": result["uncertified"],
-        "statuses": json.dumps(result["statuses"], sort_keys=True),
-        "wall_time_s": round(result["wall_time"], 1),
-    }
-
-
-def _markdown(rows: list[dict], title: str, command: str) -> str:
-    cols = [c for c in rows[0] if c != "statuses"]
-    lines = [f"# {title}", "", f"`{command}`", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(str(r[c]) for c in cols) + " |" for r in rows]
+def _summary(rows: list[dict]) -> str:
     n = len(rows)
     succ = sum(r["success"] for r in rows)
     coll = [r["collisions"] for r in rows]
     err = [r["tracking_error_m"] for r in rows]
-    lines += [
-        "",
+    return (
         f"Runs: {n}; success {succ}/{n} ({100.0 * succ / n:.0f} %); collisions per run "
         f"min / max / avg {min(coll)} / {max(coll)} / {np.mean(coll):.2f}; tracking error min / max / avg "
         f"{min(err):.3f} / {max(err):.3f} / {np.mean(err):.3f} m; average speed "
         f"{np.mean([r['average_speed_m_s'] for r in rows]):.3f} m/s; falls {sum(r['falls'] for r in rows)}; "
-        f"uncertified commands {sum(r['uncertified_commands'] for r in rows)}.",
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def _parse_env_args(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise SystemExit(f"--env-arg expects key=value, got {item!r}")
-        key, value = item.split("=", 1)
-        try:
-            out[key] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key] = value
-    return out
+        f"uncertified commands {sum(r['uncertified_commands'] for r in rows)}."
+    )
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--env", choices=sorted(ENV_IDS), default="forest")
+    parser.add_argument("--env", choices=sorted(WORLDS), default="forest")
+    parser.add_argument("--method", choices=sorted(METHODS), default="sos")
     parser.add_argument("--robots", default="rectangle", help="comma-separated names, or 'all'")
     parser.add_argument("--seeds", type=int, default=1, help="number of seeds (0 .. N-1)")
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--backend", choices=BACKENDS, default="process")
     parser.add_argument("--max-steps", type=int, default=None, help="cap on steps per episode")
     parser.add_argument("--env-arg", action="append", default=[], help="constructor option key=value (JSON value)")
     parser.add_argument("--out", default="results")
@@ -135,35 +60,27 @@ def main(argv: list[str] | None = None) -> list[dict]:
     unknown = [r for r in robots if r not in ROBOTS]
     if unknown:
         parser.error(f"unknown robot(s) {unknown}; choose from {ROBOTS} or 'all'")
-    env_kwargs = _parse_env_args(args.env_arg)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    jobs = [(ENV_IDS[args.env], robot, seed, env_kwargs, args.max_steps) for robot in robots for seed in seeds]
-
-    results: list[dict] = []
-    bar = tqdm(total=len(jobs), desc=f"{args.env} runs", unit="run")
-    if args.workers > 1:
-        with mp.get_context("spawn").Pool(min(args.workers, len(jobs))) as pool:
-            for result in pool.imap_unordered(run_one, jobs):
-                results.append(result)
-                bar.update()
-    else:
-        for job in jobs:
-            results.append(run_one(job))
-            bar.update()
-    bar.close()
-    results.sort(key=lambda r: (robots.index(r["robot"]), r["seed"]))
+    try:
+        env_kwargs = parse_env_args(args.env_arg)
+    except ValueError as err:
+        parser.error(str(err))
+    jobs = make_jobs(args.env, [args.method], robots, seeds, env_kwargs, args.max_steps)
+    results = run_jobs(jobs, args.workers, args.backend, desc=f"{args.env} runs")
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = args.name or f"navigate_{args.env}"
-    rows = [_row(r) for r in results]
+    rows = run_rows(results)
     command = "python scripts/navigate.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    report = _markdown(rows, f"SOS tracker, {ENV_IDS[args.env]}", command)
+    shown = [{k: v for k, v in r.items() if k != "statuses"} for r in rows]
+    title = f"{METHODS[args.method][0]}, {WORLDS[args.env]}"
+    report = f"# {title}\n\n`{command}`\n\n{markdown_table(shown)}\n\n{_summary(rows)}\n"
     (out / f"{stem}.md").write_text(report)
     write_csv(out / f"{stem}.csv", rows)
-    for r in results:
-        r["label"] = f"{r['robot']} seed {r['seed']}"
-    plot_trajectories(results, out / f"{stem}.png", args.footprint_every)
+    plot_trajectories(
+        [track(r, f"{r.job.robot} seed {r.job.seed}") for r in results], out / f"{stem}.png", args.footprint_every
+    )
     print(report)
     print(f"report: {out / stem}.md (.csv, .png)")
     return rows

@@ -2,8 +2,9 @@
 
 Examples::
 
-    python scripts/train_rl.py --algo ppo --timesteps 200000 --parallel   # both arms, side by side
-    python scripts/train_rl.py --algo sac --filter on --timesteps 50000
+    sos-nav train --algo ppo --timesteps 200000 --parallel   # both arms, side by side
+    sos-nav train --algo sac --filter --timesteps 50000       # only the filtered arm
+    python scripts/train_rl.py ...                            # the same, from a checkout
 
 For each arm (``filtered`` / ``unfiltered``) the model, its ``config.json`` and its training
 episodes go to ``<out>/<name>/<algo>_<arm>/``; the policy is then evaluated on
@@ -26,8 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_utils import markdown_table, plot_trajectories, write_csv  # noqa: E402
+from .reports import markdown_table, plot_trajectories, write_csv
 
 ARMS = {"on": (True,), "off": (False,), "both": (True, False)}
 #: Evaluation forests drawn in eval_trajectories.png (each arm's runs on them side by side).
@@ -158,12 +158,19 @@ def _plot(results: list[dict], path: Path, window: int = 20) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> list[dict]:
+def main(argv: list[str] | None = None, prog: str | None = None) -> list[dict]:
     from agents.rl import ForestTask
 
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
     parser.add_argument("--algo", choices=("ppo", "sac"), default="ppo")
-    parser.add_argument("--filter", choices=sorted(ARMS), default="both", help="with the filter, without, or both")
+    parser.add_argument(
+        "--filter",
+        nargs="?",
+        const="on",
+        choices=sorted(ARMS),
+        default="both",
+        help="train with the safety filter (on; a bare --filter), without it (off) or both arms (default)",
+    )
     parser.add_argument("--timesteps", type=int, default=200_000, help="training budget per arm")
     parser.add_argument("--max-minutes", type=float, default=None, help="also stop an arm after this wall time")
     parser.add_argument("--n-envs", type=int, default=2)
@@ -227,7 +234,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         results = [run_arm(job) for job in jobs]
 
     rows = [_summary_row(r) for r in results]
-    command = "python scripts/train_rl.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = f"{parser.prog} " + " ".join(argv if argv is not None else sys.argv[1:])
     task_text = (
         f"Task: `{task.env_id}`, {task.length:g} m x {task.width:g} m, density {task.density[0]:g} -> "
         f"{task.density[1]:g} trees/m^2, {task.control_rate:g} Hz, at most {task.max_episode_steps} steps, "

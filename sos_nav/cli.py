@@ -1,0 +1,142 @@
+"""The ``sos-nav`` command: reproduce the paper's experiments, train RL agents.
+
+    sos-nav lturn                                  # Table I: four shapes round the L-turn
+    sos-nav forest --runs 30 --workers 2           # Tables II and III: ours, RMP x2, circle CBF
+    sos-nav forest --runs 4 --backend ray          # the same sweep on Ray (RAY_ADDRESS or local)
+    sos-nav a1 --runs 10 --workers 2               # the walking A1 through random rooms
+    sos-nav train --algo ppo --filter              # PPO with the safety filter (sos_nav.train)
+
+Each command shows a progress bar, prints its tables and ends with the report's path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from . import experiments
+from .evaluation import BACKENDS, METHODS, parse_env_args
+
+PROG = "sos-nav"
+
+
+def _csv_list(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _common(p: argparse.ArgumentParser, methods: str, workers: int, out_name: str) -> None:
+    p.add_argument(
+        "--methods", default=methods, help=f"comma-separated, from {', '.join(METHODS)} (default: {methods})"
+    )
+    p.add_argument("--workers", type=int, default=workers, help=f"parallel runs (default: {workers})")
+    p.add_argument("--backend", choices=BACKENDS, default="process", help="process pool here, or Ray tasks")
+    p.add_argument("--env-arg", action="append", default=[], metavar="KEY=VALUE", help="env option (JSON value)")
+    p.add_argument("--out", default="results", help="report folder (default: results)")
+    p.add_argument("--name", default=out_name, help=f"report file stem (default: {out_name})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,train}")
+
+    p = sub.add_parser("lturn", help="Table I: solve times of the four shapes in the L-turn")
+    p.add_argument("--robots", default=",".join(experiments.LTURN_ROBOTS), help="comma-separated shape names")
+    _common(p, "sos", 2, "lturn")
+    p.set_defaults(sub_parser=p)
+
+    p = sub.add_parser("forest", help="Tables II and III: every method on the same forests")
+    p.add_argument("--runs", type=int, default=30, help="forests per method (default: 30)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--robot", default="rectangle", help="shape name (default: rectangle, as in the paper)")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
+    p.add_argument("--figure-seeds", type=int, default=2, help="forests drawn in the figure (default: 2)")
+    _common(p, ",".join(experiments.FOREST_METHODS), 2, "forest")
+    p.set_defaults(sub_parser=p)
+
+    p = sub.add_parser("a1", help="the walking Unitree A1 through random rooms")
+    p.add_argument("--runs", type=int, default=10, help="rooms (default: 10)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
+    _common(p, "sos", 2, "indoor_a1")
+    p.set_defaults(sub_parser=p)
+
+    sub.add_parser(
+        "train",
+        help="stable-baselines3 PPO/SAC with and without the filter (sos-nav train --help)",
+        add_help=False,
+        prefix_chars="\0",  # every argument goes on to sos_nav.train, --help included
+    ).add_argument("args", nargs=argparse.REMAINDER)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    if args.command == "train":
+        from .train import main as train_main
+
+        train_main(args.args, prog=f"{PROG} train")
+        return 0
+
+    sub_parser = args.sub_parser
+    methods = _csv_list(args.methods)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        sub_parser.error(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+    if args.workers < 1:
+        sub_parser.error("--workers must be >= 1")
+    common = {
+        "methods": methods,
+        "workers": args.workers,
+        "backend": args.backend,
+        "out": args.out,
+        "name": args.name,
+        "command": f"{PROG} " + " ".join(argv),
+        "progress": not args.no_progress,
+    }
+    try:
+        common["env_kwargs"] = parse_env_args(args.env_arg)
+    except ValueError as err:
+        sub_parser.error(str(err))
+    try:
+        if args.command == "lturn":
+            from envs.robots import ROBOT_NAMES
+
+            robots = _csv_list(args.robots)
+            bad = [r for r in robots if r not in ROBOT_NAMES]
+            if bad or not robots:
+                sub_parser.error(f"unknown robot(s) {bad}; choose from {', '.join(ROBOT_NAMES)}")
+            report = experiments.reproduce_lturn(robots, **common)
+        elif args.command == "forest":
+            if args.runs < 1:
+                sub_parser.error("--runs must be >= 1")
+            report = experiments.reproduce_forest(
+                args.runs,
+                first_seed=args.first_seed,
+                robot=args.robot,
+                max_steps=args.max_steps,
+                figure_seeds=args.figure_seeds,
+                **common,
+            )
+        else:
+            if args.runs < 1:
+                sub_parser.error("--runs must be >= 1")
+            report = experiments.reproduce_indoor(
+                args.runs, first_seed=args.first_seed, max_steps=args.max_steps, **common
+            )
+    except RuntimeError as err:  # e.g. the ray backend without ray installed
+        sub_parser.error(str(err))
+    body = report.text.split("\n## Every run")[0]
+    print(body)
+    print(f"report: {report.markdown} (and {report.csv.name}, {report.figure.name})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
