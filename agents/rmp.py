@@ -55,8 +55,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from sos_safety import Pose2D
-from sos_safety.geometry import wrap_angle
+from sos_safety import Pose2D, se2_log
 
 from .fields import LocalFields, LocalGridBuilder, check_observation, limit_twist, point_jacobian
 
@@ -106,21 +105,6 @@ def logistic(d: float, offset: float, steepness: float) -> float:
 def inverse_logistic(d: float, offset: float, steepness: float) -> float:
     """``1 - logistic(d)``: 1 for small ``d``, 0 for large."""
     return 1.0 - logistic(d, offset, steepness)
-
-
-def se2_log(pose: Pose2D) -> np.ndarray:
-    """The twist ``xi = (v_x, v_y, omega)`` with ``exp(xi) = pose`` (SE(2) logarithm, unit time).
-
-    ``omega = theta``, ``v = V(theta)^-1 t`` with ``V = (1/theta) [[sin, -(1 - cos)], [1 - cos, sin]]``.
-    """
-    th = wrap_angle(pose.yaw)
-    t = pose.translation
-    if abs(th) < 1e-9:
-        return np.array([t[0], t[1], th])
-    s, c = math.sin(th), math.cos(th)
-    V = np.array([[s, -(1.0 - c)], [1.0 - c, s]]) / th
-    v = np.linalg.solve(V, t)
-    return np.array([v[0], v[1], th])
 
 
 @dataclass

@@ -14,7 +14,7 @@ from .controller import ControllerConfig, SafeTwistController, Solution
 from .exceptions import ConfigError, GeometryError, InputError, SOSSafetyError
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, SemialgebraicSet, Shape
 from .geometry3d import Box, Ellipsoid, EllipticCylinder, Polyhedron, Pose3D, SemialgebraicSet3D, Shape3D, prism
-from .kinematics import se2_exp
+from .kinematics import se2_exp, se2_log
 from .kinematics3d import se3_exp
 from .polynomials import Polynomial
 
@@ -51,6 +51,7 @@ __all__ = [
     "certify",
     "certify_screw_motion",
     "se2_exp",
+    "se2_log",
 ]
 
 __version__ = "0.1.0"

@@ -67,6 +67,23 @@ def se2_exp(twist: np.ndarray, dt: float) -> Pose2D:
     return Pose2D(x, y, phi)
 
 
+def se2_log(pose: Pose2D) -> np.ndarray:
+    """The twist ``xi = (v_x, v_y, omega)`` with ``se2_exp(xi, 1) = pose`` (SE(2) logarithm).
+
+    ``omega = theta`` (wrapped to (-pi, pi]), ``v = V(theta)^-1 t`` with
+    ``V = (1/theta) [[sin, -(1 - cos)], [1 - cos, sin]]``; near ``theta = 0`` the second-order
+    series of ``V`` is inverted instead, so the map is smooth there.
+    """
+    th = math.atan2(math.sin(pose.yaw), math.cos(pose.yaw))
+    if abs(th) < 1e-9:
+        a, b = 1.0 - th * th / 6.0, th / 2.0
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th
+    x, y = float(pose.x), float(pose.y)
+    det = a * a + b * b
+    return np.array([(a * x + b * y) / det, (-b * x + a * y) / det, th])
+
+
 def screw_polynomials(theta: float) -> tuple[list[list[Polynomial]], list[Polynomial]]:
     """``R(u)`` (2x2) and ``p(u)`` (2) as polynomials in ``u = (w, v_x, v_y)``."""
     s, c = math.sin(theta), math.cos(theta)

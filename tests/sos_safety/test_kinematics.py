@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sos_safety import se2_exp
+from sos_safety import Pose2D, se2_exp, se2_log
 from sos_safety.kinematics import (
     screw_polynomials,
     screw_pose,
@@ -36,6 +36,19 @@ def test_se2_exp_small_rotation_series_is_continuous():
     # a full circle of radius v / omega returns to the start
     c = se2_exp(np.array([0.5, 0.0, 1.0]), 2 * math.pi)
     assert np.allclose([c.x, c.y], 0.0, atol=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3.14, 3.14))
+def test_se2_log_inverts_se2_exp(vx, vy, w):
+    twist = np.array([vx, vy, w])
+    assert np.allclose(se2_log(se2_exp(twist, 1.0)), twist, atol=1e-9)
+
+
+def test_se2_log_wraps_the_angle_and_is_smooth_at_zero():
+    # a pose turned by 2 pi + 0.1 is the pose turned by 0.1
+    np.testing.assert_allclose(se2_log(Pose2D(1.0, 0.5, 2 * math.pi + 0.1)), se2_log(Pose2D(1.0, 0.5, 0.1)))
+    np.testing.assert_allclose(se2_log(Pose2D(1.0, 0.5, 1e-12)), se2_log(Pose2D(1.0, 0.5, 1e-6)), atol=1e-6)
 
 
 @pytest.mark.parametrize("w", [-1, 0, 1])
