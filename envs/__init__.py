@@ -5,7 +5,8 @@ Importing this package registers:
 * ``SOSNav/LTurn-v0``: the paper's L-turn corridor (:class:`envs.LTurnEnv`);
 * ``SOSNav/Forest-v0``: the 8 m x 36 m forest (:class:`envs.ForestEnv`);
 * ``SOSNav/IndoorA1-v0``: the URDF Unitree A1 walking through a 3 m x 12 m room
-  (:class:`envs.IndoorA1Env`).
+  (:class:`envs.IndoorA1Env`);
+* ``SOSNav/Map-v0``: a user's occupancy map from a PNG or NumPy grid (:class:`envs.MapEnv`).
 
 ``gym.make(id, robot="ellipse", control_rate=50, lidar_noise=0.01, ...)`` overrides any
 constructor argument. The interface a controller or a safety filter uses: ``env.unwrapped.robot``
@@ -19,16 +20,28 @@ from gymnasium.envs.registration import register, registry
 from .forest import ForestEnv
 from .indoor import IndoorA1Env
 from .lturn import LTurnEnv
+from .map_env import MapEnv
 from .metrics import EpisodeRecorder, episode_metrics
+from .occupancy_map import OccupancyMap
 from .world_map import WorldMap
 
 _ENVS = {
     "SOSNav/LTurn-v0": ("envs.lturn:LTurnEnv", 3000),  # 60 s at 50 Hz
     "SOSNav/Forest-v0": ("envs.forest:ForestEnv", 15000),  # 300 s at 50 Hz
     "SOSNav/IndoorA1-v0": ("envs.indoor:IndoorA1Env", 6000),  # 120 s at 50 Hz
+    "SOSNav/Map-v0": ("envs.map_env:MapEnv", 15000),  # 300 s at 50 Hz
 }
 for _id, (_entry, _steps) in _ENVS.items():
     if _id not in registry:
         register(id=_id, entry_point=_entry, max_episode_steps=_steps)
 
-__all__ = ["EpisodeRecorder", "ForestEnv", "IndoorA1Env", "LTurnEnv", "WorldMap", "episode_metrics"]
+__all__ = [
+    "EpisodeRecorder",
+    "ForestEnv",
+    "IndoorA1Env",
+    "LTurnEnv",
+    "MapEnv",
+    "OccupancyMap",
+    "WorldMap",
+    "episode_metrics",
+]

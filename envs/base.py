@@ -7,6 +7,7 @@ follows a global path (:attr:`PlanarNavEnv.uses_planner`).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -68,6 +69,8 @@ class PlanarNavEnv(gym.Env):
 
     metadata: ClassVar[dict] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
     uses_planner: ClassVar[bool] = True
+    #: Check at every reset that the start pose is collision-free (worlds the user draws).
+    validate_start: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -159,6 +162,7 @@ class PlanarNavEnv(gym.Env):
             dtype=np.float32,
         )
         self.world: World | None = None
+        self._external_reference: Pose2D | None = None
         self._planner: LocalPlanner | None = None
         self._renderer: TopDownRenderer | None = None
         self._built_world: World | None = None
@@ -211,6 +215,13 @@ class PlanarNavEnv(gym.Env):
     # Gymnasium API
     # ------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode in a new world (or the fixed one).
+
+        ``options`` may override the world's ``"start"`` and ``"goal"`` poses and its global
+        ``"path"`` (``(K, 2)``, world frame; the straight line from start to goal by default when
+        either pose is given); a start that puts the robot inside an obstacle raises
+        :class:`~sos_safety.InputError`.
+        """
         super().reset(seed=seed)
         world = self._make_world(self.np_random)
         if world is not self._built_world:
@@ -218,8 +229,16 @@ class PlanarNavEnv(gym.Env):
             self._on_build()
             self._built_world = world
             self._renderer = None
+        world = self._with_options(world, options)
         self.world = world
         self.pose = self._place_robot(world.start)
+        if self.validate_start or (options and "start" in options):
+            clearance = self._scene.clearance(self.pose, self.robot.radius)
+            if clearance <= 0.0:
+                raise InputError(
+                    f"start pose ({world.start.x:.3f}, {world.start.y:.3f}, {world.start.yaw:.3f}) puts the robot "
+                    f"inside an obstacle (clearance {clearance:.3f} m)"
+                )
         self.twist = np.zeros(3)
         self.collisions = 0
         self._in_contact = False
@@ -239,6 +258,34 @@ class PlanarNavEnv(gym.Env):
         self._progress = self._planner.progress(self.pose.translation)
         obs, info = self._sense(collision=False, terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0))
         return obs, info
+
+    def set_reference(self, reference: Pose2D | None) -> None:
+        """Use ``reference`` (world frame) as ``info["reference"]`` from the next observation on.
+
+        The free region is then seeded towards it. ``None`` returns to the env's own reference
+        (the local planner's lookahead point, or the goal). The planner keeps running either way,
+        and its reference stays available as ``info["planner_reference"]`` (world frame). The
+        setting survives ``reset``.
+        """
+        self._external_reference = None if reference is None else Pose2D.coerce(reference, "reference")
+
+    def _with_options(self, world: World, options: dict | None) -> World:
+        if not options:
+            return world
+        unknown = set(options) - {"start", "goal", "path"}
+        if unknown:
+            raise InputError(f"unknown reset options {sorted(unknown)}; known: goal, path, start")
+        start = Pose2D.coerce(options.get("start", world.start), "options['start']")
+        goal = Pose2D.coerce(options.get("goal", world.goal), "options['goal']")
+        if "path" in options:
+            path = np.asarray(options["path"], dtype=float)
+            if path.ndim != 2 or path.shape[1] != 2 or len(path) < 2 or not np.all(np.isfinite(path)):
+                raise InputError(f"options['path'] must be a finite (K >= 2, 2) array, got shape {path.shape}")
+        elif "start" in options or "goal" in options:
+            path = np.array([start.translation, goal.translation])
+        else:
+            path = world.path
+        return dataclasses.replace(world, start=start, goal=goal, path=path)
 
     def step(self, action):
         if self.world is None:
@@ -320,6 +367,9 @@ class PlanarNavEnv(gym.Env):
             reference_world, local_path = local.reference, local.path
         else:
             reference_world, local_path = self.world.goal, self.world.path
+        planner_reference = reference_world
+        if self._external_reference is not None:
+            reference_world = self._external_reference
         t2 = time.perf_counter()
         reference = reference_world.relative_to(self.pose)
         region: FreeRegion = self._extractor.extract(
@@ -346,6 +396,7 @@ class PlanarNavEnv(gym.Env):
             "pose": self.pose,
             "reference": reference,
             "reference_world": reference_world,
+            "planner_reference": planner_reference,
             "goal": self.world.goal,
             "free_region": region.region,
             "free_region_status": region.status,

@@ -66,7 +66,14 @@ class ForestEnv(PlanarNavEnv):
     ``local_path`` (world polyline), ``collision`` (contact onset this step), ``collisions``
     (count so far), ``clearance`` (m to the nearest obstacle, negative in contact), ``progress``,
     ``distance_to_goal``, ``reward_terms``, ``timings`` (seconds: lidar, planning, free_region,
-    collision), ``is_success``, ``replanned``, ``stalled``. ``reset()`` returns the same keys.
+    collision), ``is_success``, ``replanned``, ``stalled``, ``planner_reference`` (the local
+    planner's reference, world frame). ``reset()`` returns the same keys.
+
+    ## External references and reset options
+    ``env.unwrapped.set_reference(pose_world)`` makes ``pose_world`` the reference (and the free
+    region's seed) from the next observation on; ``None`` returns to the planner's. ``reset``
+    takes ``options={"start": pose, "goal": pose, "path": (K, 2) array}`` to override the world's
+    start, goal and global path (the trajectory runner, :mod:`sos_nav.tracking`, uses both).
 
     ## Arguments
     | argument | default | meaning |
