@@ -4,6 +4,8 @@
     sos-nav forest --runs 30 --workers 2           # Tables II and III: ours, RMP x2, circle CBF
     sos-nav forest --runs 4 --backend ray          # the same sweep on Ray (RAY_ADDRESS or local)
     sos-nav a1 --runs 10 --workers 2               # the walking A1 through random rooms
+    sos-nav track --trajectory examples/forest_seed3_planned.csv --world forest --seed 3
+    sos-nav track --trajectory path.csv --map grid.png --resolution 0.05   # a user's own map
     sos-nav train --algo ppo --filter              # PPO with the safety filter (sos_nav.train)
 
 Each command shows a progress bar, prints its tables and ends with the report's path.
@@ -41,7 +43,7 @@ def _common(p: argparse.ArgumentParser, methods: str, workers: int, out_name: st
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,train}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,track,train}")
 
     p = sub.add_parser("lturn", help="Table I: solve times of the four shapes in the L-turn")
     p.add_argument("--robots", default=",".join(experiments.LTURN_ROBOTS), help="comma-separated shape names")
@@ -62,6 +64,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
     _common(p, "sos", 2, "indoor_a1")
+    p.set_defaults(sub_parser=p)
+
+    p = sub.add_parser("track", help="follow a time-parametrized reference (CSV or .npy) in a world or on a map")
+    p.add_argument("--trajectory", required=True, help="CSV with columns t,x,y,yaw, or .npy rows (x, y, yaw, t)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--world", choices=("forest", "lturn"), default=None, help="built-in world (default: forest)")
+    where.add_argument("--map", default=None, help="occupancy map: .png (dark = occupied) or .npy (nonzero = occupied)")
+    p.add_argument("--seed", type=int, default=0, help="world seed (built-in worlds)")
+    p.add_argument("--resolution", type=float, default=None, help="map cell size, m (needed with --map)")
+    p.add_argument("--origin", default="0,0", help="map lower-left corner x,y in m (default: 0,0)")
+    p.add_argument("--negate", action="store_true", help="PNG: light pixels are occupied")
+    p.add_argument("--robot", default="rectangle", help="shape name (default: rectangle)")
+    p.add_argument("--max-lag", type=float, default=0.3, help="m behind the reference before catch-up mode")
+    p.add_argument("--env-arg", action="append", default=[], metavar="KEY=VALUE", help="env option (JSON value)")
+    p.add_argument("--out", default="results", help="report folder (default: results)")
+    p.add_argument("--name", default="track", help="report file stem (default: track)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(sub_parser=p)
 
     sub.add_parser(
@@ -85,6 +104,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     sub_parser = args.sub_parser
+    if args.command == "track":
+        return _track(args, argv)
     methods = _csv_list(args.methods)
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
@@ -134,6 +155,51 @@ def main(argv: Sequence[str] | None = None) -> int:
         sub_parser.error(str(err))
     body = report.text.split("\n## Every run")[0]
     print(body)
+    print(f"report: {report.markdown} (and {report.csv.name}, {report.figure.name})")
+    return 0
+
+
+def _track(args, argv: Sequence[str]) -> int:
+    from envs.occupancy_map import OccupancyMap
+    from sos_safety import InputError
+
+    from .tracking import TrackingOptions, track, write_report
+    from .trajectory import ReferenceTrajectory
+
+    p = args.sub_parser
+    try:
+        trajectory = ReferenceTrajectory.load(args.trajectory)
+        env_kwargs = parse_env_args(args.env_arg)
+        occupancy_map, world = None, args.world or "forest"
+        if args.map is not None:
+            if args.resolution is None:
+                p.error("--map needs --resolution (metres per cell)")
+            try:
+                origin = tuple(float(v) for v in args.origin.split(","))
+            except ValueError:
+                p.error(f"--origin expects x,y in metres, got {args.origin!r}")
+            options = {"negate": True} if args.negate else {}
+            occupancy_map = OccupancyMap.load(args.map, args.resolution, origin, **options)
+            world = f"map {args.map}"
+        result = track(
+            trajectory,
+            world,
+            None if occupancy_map is not None else args.seed,
+            occupancy_map=occupancy_map,
+            robot=args.robot,
+            env_kwargs=env_kwargs,
+            options=TrackingOptions(max_lag=args.max_lag, resume_lag=min(0.1, args.max_lag)),
+            progress=not args.no_progress,
+        )
+    except (InputError, ValueError) as err:
+        p.error(str(err))
+    report = write_report(result, args.out, args.name, f"{PROG} " + " ".join(argv))
+    m = result.metrics
+    print(report.text.split("\n![")[0])
+    print(
+        f"summary: RMS position error {m['rms_position_error']:.3f} m, {m['collisions']} collisions, "
+        f"{m['interventions']} interventions, reached the end: {'yes' if m['reached_end'] else 'no'}"
+    )
     print(f"report: {report.markdown} (and {report.csv.name}, {report.figure.name})")
     return 0
 

@@ -1,0 +1,562 @@
+"""Scripted trajectory tracking: the certified controller follows a time-parametrized reference.
+
+Every control step ``k`` (time ``t_k = t0 + k dt``) the controller's reference is the
+trajectory's pose one step ahead, ``x_ref(t_k + dt)``: where the robot should be after the
+command it is about to take (**time mode**). The free region comes from the world's lidar,
+seeded towards that reference, so every command is certified against the real footprint
+whatever the reference does.
+
+The robot cannot always be where the clock says: the reference may run through an obstacle, or
+the certified command may be slower than the reference. The runner then switches to **catch-up
+mode**, in which the reference is the point ``lookahead`` metres (the env's, 1 m) beyond the
+robot's closest point on the trajectory's path, along a path that the env's local planner
+re-plans around what the lidar sees (Jump Point Search, as in the forest). It switches when
+
+* the reference footprint over the next ``preview`` seconds (inflated by ``blocked_margin``)
+  contains a lidar return (the reference is about to run through an obstacle), or
+* the robot is more than ``max_lag`` metres from the time-indexed reference,
+
+and returns to time mode once the reference ahead is clear and the robot is within
+``resume_lag`` of it. After the trajectory's last time the reference is its final pose; the run
+ends when the robot is within ``goal_tolerance`` (and ``goal_yaw_tolerance``) of it, after
+``timeout`` more seconds, or at a fall of a legged robot.
+
+Reported per step (CSV) and summarized (Markdown): position error ``|p(t) - p_ref(t)|`` and
+heading error against the time-indexed reference, path deviation (distance from the robot to
+the reference path, however late), speed, clearance (to the nearest obstacle, from PyBullet),
+the mode. **Interventions** are the intervals in which the robot left the reference path by more
+than ``bend_threshold`` or tracked in catch-up mode; each is reported with where it began and
+ended, how far the path was bent (the largest path deviation) and whether the reference itself
+ran through an obstacle there (its footprint, checked against the world's true obstacles).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import ConvexHull
+from tqdm import tqdm
+
+from sos_safety import InputError, Pose2D
+from sos_safety.geometry import wrap_angle
+
+from .evaluation import WORLDS
+from .trajectory import ReferenceTrajectory
+
+logger = logging.getLogger(__name__)
+
+TIME, CATCH_UP = "time", "catch-up"
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """When the runner leaves and resumes time mode, and when it stops (see the module docstring)."""
+
+    max_lag: float = 0.3  # m
+    resume_lag: float = 0.1  # m
+    preview: float = 0.6  # s of reference checked against the lidar
+    blocked_margin: float = 0.03  # m
+    goal_tolerance: float = 0.1  # m
+    goal_yaw_tolerance: float = 0.2  # rad
+    timeout: float | None = None  # s after the last reference time; default max(30, duration / 2)
+    bend_threshold: float = 0.1  # m of path deviation that counts as an intervention
+
+    def __post_init__(self):
+        for name in ("max_lag", "resume_lag", "preview", "goal_tolerance", "goal_yaw_tolerance", "bend_threshold"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"{name} must be positive, got {value!r}")
+        if self.resume_lag > self.max_lag:
+            raise InputError(f"resume_lag ({self.resume_lag}) must not exceed max_lag ({self.max_lag})")
+        if not (math.isfinite(self.blocked_margin) and self.blocked_margin >= 0):
+            raise InputError(f"blocked_margin must be >= 0, got {self.blocked_margin!r}")
+        if self.timeout is not None and not (math.isfinite(self.timeout) and self.timeout > 0):
+            raise InputError(f"timeout must be positive, got {self.timeout!r}")
+
+
+@dataclass
+class Intervention:
+    """An interval in which the driven path left the reference (see the module docstring)."""
+
+    t_start: float
+    t_end: float
+    start: np.ndarray  # reference position at t_start
+    end: np.ndarray  # reference position at t_end
+    max_deviation: float  # m, largest distance from the robot to the reference path
+    where: np.ndarray  # robot position at the largest deviation
+    reference_blocked: bool  # the reference footprint overlapped an obstacle in the interval
+    catch_up_time: float  # s of the interval in catch-up mode
+
+
+@dataclass
+class TrackingResult:
+    """A finished tracking run: per-step series, summary metrics and the world it ran in."""
+
+    trajectory: ReferenceTrajectory
+    world: str
+    seed: int | None
+    t: np.ndarray
+    poses: np.ndarray  # (T, 3) driven
+    reference: np.ndarray  # (T, 3) time-indexed reference x_ref(t)
+    commanded: np.ndarray  # (T, 3) the reference the controller was given (world frame)
+    mode: np.ndarray  # (T,) TIME / CATCH_UP
+    position_error: np.ndarray
+    heading_error: np.ndarray
+    path_deviation: np.ndarray
+    speed: np.ndarray
+    clearance: np.ndarray
+    reference_blocked: np.ndarray  # (T,) the reference footprint overlaps a true obstacle
+    collisions: int
+    reached_end: bool
+    interventions: list[Intervention]
+    metrics: dict
+    statuses: dict
+    footprint: np.ndarray
+    circles: np.ndarray
+    boxes: np.ndarray
+    bounds: tuple
+    wall_time: float
+    extras: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------
+class _Footprint:
+    """The robot's (convex, containing) footprint: point-in tests and samples for overlap checks."""
+
+    def __init__(self, vertices: np.ndarray):
+        self.vertices = np.asarray(vertices, dtype=float)
+        eq = ConvexHull(self.vertices).equations  # n . x + c <= 0 inside, |n| = 1
+        self.normals, self.offsets = eq[:, :2], eq[:, 2]
+        lo, hi = self.vertices.min(axis=0), self.vertices.max(axis=0)
+        xs, ys = np.arange(lo[0], hi[0] + 1e-9, 0.04), np.arange(lo[1], hi[1] + 1e-9, 0.04)
+        grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+        inside = grid[np.all(grid @ self.normals.T + self.offsets <= 0, axis=1)]
+        edges = np.roll(self.vertices, -1, axis=0) - self.vertices
+        u = np.linspace(0.0, 1.0, 12, endpoint=False)
+        boundary = (self.vertices[:, None, :] + u[None, :, None] * edges[:, None, :]).reshape(-1, 2)
+        self.samples = np.vstack([boundary, inside])
+
+    def contains_any(self, pose: Pose2D, points_world: np.ndarray, margin: float) -> bool:
+        """Whether any world point lies in the footprint at ``pose`` grown by ``margin`` (its faces)."""
+        if not len(points_world):
+            return False
+        local = pose.inverse().transform(points_world)
+        return bool(np.any(np.all(local @ self.normals.T + self.offsets <= margin, axis=1)))
+
+    def overlaps(self, world_map, poses: np.ndarray) -> np.ndarray:
+        """Per pose ``(T, 3)``: does the footprint there overlap a true obstacle (sampled, 4 cm)?"""
+        out = np.zeros(len(poses), dtype=bool)
+        if world_map.n_obstacles == 0:
+            return out
+        for k, p in enumerate(poses):
+            out[k] = bool(np.min(world_map.distance(Pose2D(*p).transform(self.samples))) <= 0.0)
+        return out
+
+
+def _path_distances(path: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance from each point ``(T, 2)`` to the polyline ``path`` ``(K, 2)`` (vectorized)."""
+    a, b = path[:-1], path[1:]
+    d = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    out = np.empty(len(points))
+    for k in range(0, len(points), 512):  # chunks keep (points x segments) small
+        P = points[k : k + 512, None, :]
+        s = np.clip(np.einsum("pij,ij->pi", P - a, d) / L2, 0.0, 1.0)
+        q = a + s[..., None] * d
+        out[k : k + 512] = np.sqrt(np.min(np.sum((P - q) ** 2, axis=-1), axis=1))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+def make_env(
+    trajectory: ReferenceTrajectory,
+    world: str = "forest",
+    occupancy_map=None,
+    robot: str = "rectangle",
+    env_kwargs: dict | None = None,
+    max_episode_steps: int | None = None,
+):
+    """The env the run uses: a built-in world by name, or ``SOSNav/Map-v0`` on ``occupancy_map``."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the ids)
+
+    kwargs = dict(env_kwargs or {})
+    if occupancy_map is not None:
+        return gym.make(
+            "SOSNav/Map-v0",
+            occupancy_map=occupancy_map,
+            start=trajectory.start,
+            goal=trajectory.end,
+            path=trajectory.path_points(0.1),
+            robot=robot,
+            max_episode_steps=max_episode_steps,
+            **kwargs,
+        )
+    if world not in WORLDS:
+        raise InputError(f"unknown world {world!r}; choose one of {sorted(WORLDS)} or give a map")
+    return gym.make(WORLDS[world], robot=robot, max_episode_steps=max_episode_steps, **kwargs)
+
+
+def track(
+    trajectory: ReferenceTrajectory,
+    world: str = "forest",
+    seed: int | None = 0,
+    *,
+    occupancy_map=None,
+    robot: str = "rectangle",
+    env_kwargs: dict | None = None,
+    options: TrackingOptions | None = None,
+    progress: bool = True,
+) -> TrackingResult:
+    """Track ``trajectory`` in a built-in ``world`` (generated from ``seed``) or on a user's
+    ``occupancy_map`` (an :class:`envs.OccupancyMap`; ``world`` is then only a label).
+
+    Raises :class:`~sos_safety.InputError` when the trajectory leaves the world, starts the
+    robot inside an obstacle, or the world name is unknown.
+    """
+    from agents import SOSTrackerAgent
+
+    if not isinstance(trajectory, ReferenceTrajectory):
+        raise InputError(f"trajectory must be a ReferenceTrajectory, got {type(trajectory).__name__}")
+    opts = options or TrackingOptions()
+    timeout = opts.timeout if opts.timeout is not None else max(30.0, 0.5 * trajectory.duration)
+    env = make_env(trajectory, world, occupancy_map, robot, env_kwargs, max_episode_steps=None)
+    try:
+        u = env.unwrapped
+        dt = u.control_dt
+        n_steps = int(math.ceil((trajectory.duration + timeout) / dt))
+        reset_options = None
+        if occupancy_map is None:
+            reset_options = {"start": trajectory.start, "goal": trajectory.end, "path": trajectory.path_points(0.1)}
+        u.set_reference(trajectory.sample(trajectory.t0 + dt))
+        obs, info = env.reset(seed=seed, options=reset_options)
+        _check_inside(trajectory, u.world.map.bounds)
+        if trajectory.max_speed > u.v_max * (1 + 1e-9):
+            logger.warning(
+                "the reference moves at up to %.3f m/s, faster than the robot's v_max %.3f m/s: expect it to lag",
+                trajectory.max_speed,
+                u.v_max,
+            )
+        agent = SOSTrackerAgent.for_env(env)
+        footprint = _Footprint(u._footprint)
+        angles = u._lidar.angles
+        max_range = u.lidar_range
+
+        t = trajectory.t0
+        mode = TIME
+        rec = {"t": [t], "poses": [info["pose"].as_array()], "commanded": [info["reference_world"].as_array()],
+               "mode": [mode], "clearance": [info["clearance"]]}  # fmt: skip
+        statuses: dict[str, int] = {}
+        solve_times: list[float] = []
+        uncertified = 0
+        reached = False
+        t_wall = time.perf_counter()
+        bar = tqdm(total=n_steps, desc="tracking", unit="step", disable=not progress, mininterval=0.5)
+        for _ in range(n_steps):
+            action, sol = agent.predict(obs, info)
+            statuses[sol.status] = statuses.get(sol.status, 0) + 1
+            solve_times.append(sol.solve_time)
+            uncertified += int(not sol.certified and np.any(np.asarray(action) != 0))
+            pose = info["pose"]
+            ranges = np.asarray(obs[: len(angles)], dtype=float)
+            hit = ranges < max_range - 1e-6
+            points = pose.transform(np.stack([np.cos(angles[hit]), np.sin(angles[hit])], axis=1) * ranges[hit, None])
+            mode = _next_mode(mode, trajectory, t, pose, points, footprint, opts)
+            t_next = t + dt
+            u.set_reference(trajectory.sample(t_next + dt) if mode == TIME else None)
+            obs, _, terminated, truncated, info = env.step(action)
+            t = t_next
+            bar.update()
+            rec["t"].append(t)
+            rec["poses"].append(info["pose"].as_array())
+            rec["commanded"].append(info["reference_world"].as_array())
+            rec["mode"].append(mode)
+            rec["clearance"].append(info["clearance"])
+            end = trajectory.end
+            p = info["pose"]
+            if t >= trajectory.t_end and (
+                math.hypot(p.x - end.x, p.y - end.y) <= opts.goal_tolerance
+                and abs(wrap_angle(p.yaw - end.yaw)) <= opts.goal_yaw_tolerance
+            ):
+                reached = True
+                break
+            if info.get("fell") or (terminated and u.terminate_on_collision and info["collision"]):
+                break
+        bar.close()
+        wall = time.perf_counter() - t_wall
+        collisions = int(info["collisions"])
+        world_map = u.world.map
+        result = _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncertified, footprint,
+                         world_map, opts, wall)  # fmt: skip
+        result.metrics["optimization_ms_avg"] = 1e3 * float(np.mean(solve_times))
+        return result
+    finally:
+        env.close()
+
+
+def _check_inside(trajectory: ReferenceTrajectory, bounds) -> None:
+    x0, x1, y0, y1 = bounds
+    P = trajectory.positions
+    outside = np.flatnonzero((P[:, 0] < x0) | (P[:, 0] > x1) | (P[:, 1] < y0) | (P[:, 1] > y1))
+    if len(outside):
+        k = int(outside[0])
+        raise InputError(
+            f"trajectory sample {k} at ({P[k, 0]:.3f}, {P[k, 1]:.3f}) is outside the world, which spans "
+            f"x [{x0:.3f}, {x1:.3f}] and y [{y0:.3f}, {y1:.3f}] m (for a map: check its resolution and origin)"
+        )
+
+
+def _next_mode(mode, trajectory, t, pose, points, footprint, opts) -> str:
+    """The mode for the next step from the robot's pose and the lidar points (world frame) now."""
+    ahead = np.arange(t, t + opts.preview + 1e-9, 0.1)
+    blocked = any(footprint.contains_any(trajectory.sample(s), points, opts.blocked_margin) for s in ahead)
+    ref = trajectory.sample(t)
+    lag = math.hypot(pose.x - ref.x, pose.y - ref.y)
+    if mode == TIME:
+        return CATCH_UP if blocked or lag > opts.max_lag else TIME
+    return TIME if not blocked and lag <= opts.resume_lag else CATCH_UP
+
+
+def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncertified, footprint, world_map, opts, wall):
+    t = np.asarray(rec["t"])
+    poses = np.asarray(rec["poses"])
+    reference = np.array([trajectory.sample(s).as_array() for s in t])
+    position_error = np.hypot(*(poses[:, :2] - reference[:, :2]).T)
+    heading_error = np.array([wrap_angle(a - b) for a, b in zip(poses[:, 2], reference[:, 2], strict=True)])
+    path = trajectory.path_points(0.02)
+    path_deviation = _path_distances(path, poses[:, :2])
+    speed = np.r_[0.0, np.hypot(*np.diff(poses[:, :2], axis=0).T) / np.diff(t)]
+    mode = np.asarray(rec["mode"])
+    blocked = footprint.overlaps(world_map, reference)
+    interventions = _interventions(t, reference, poses, mode, path_deviation, blocked, opts.bend_threshold)
+    during = t <= trajectory.t_end + 1e-9
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    metrics = {
+        "rms_position_error": float(np.sqrt(np.mean(position_error[during] ** 2))),
+        "max_position_error": float(position_error[during].max()),
+        "rms_heading_error": float(np.sqrt(np.mean(heading_error[during] ** 2))),
+        "max_heading_error": float(np.abs(heading_error[during]).max()),
+        "rms_path_deviation": float(np.sqrt(np.mean(path_deviation**2))),
+        "max_path_deviation": float(path_deviation.max()),
+        "final_position_error": float(math.hypot(*(poses[-1, :2] - trajectory.end.translation))),
+        "collisions": collisions,
+        "min_clearance": float(np.min(rec["clearance"])),
+        "reference_max_speed": float(trajectory.max_speed),
+        "average_speed": float(np.sum(speed[1:] * np.diff(t)) / max(t[-1] - t[0], 1e-9)),
+        "max_speed": float(speed.max()),
+        "duration": float(t[-1] - t[0]),
+        "reference_duration": float(trajectory.duration),
+        "reached_end": bool(reached),
+        "catch_up_time": float(np.sum(mode[1:] == CATCH_UP) * dt),
+        "reference_blocked_time": float(np.sum(blocked[1:]) * dt),
+        "interventions": len(interventions),
+        "uncertified_commands": int(uncertified),
+    }
+    return TrackingResult(
+        trajectory=trajectory, world=world, seed=seed, t=t, poses=poses, reference=reference,
+        commanded=np.asarray(rec["commanded"]), mode=mode, position_error=position_error,
+        heading_error=heading_error, path_deviation=path_deviation, speed=speed,
+        clearance=np.asarray(rec["clearance"]), reference_blocked=blocked, collisions=collisions,
+        reached_end=reached, interventions=interventions, metrics=metrics, statuses=statuses,
+        footprint=footprint.vertices, circles=np.asarray(world_map.circles), boxes=np.asarray(world_map.boxes),
+        bounds=tuple(world_map.bounds), wall_time=wall,
+    )  # fmt: skip
+
+
+def _interventions(t, reference, poses, mode, deviation, blocked, threshold, gap: float = 0.5) -> list[Intervention]:
+    """Merge the steps that deviate, track in catch-up mode or whose reference is blocked."""
+    active = (deviation > threshold) | (mode == CATCH_UP)
+    flagged = active | blocked
+    out: list[Intervention] = []
+    idx = np.flatnonzero(flagged)
+    if not len(idx):
+        return out
+    groups, start, prev = [], idx[0], idx[0]
+    for k in idx[1:]:
+        if t[k] - t[prev] > gap:
+            groups.append((start, prev))
+            start = k
+        prev = k
+    groups.append((start, prev))
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    for a, b in groups:
+        sl = slice(a, b + 1)
+        if not active[sl].any():
+            continue  # the reference touched an obstacle but the robot stayed on it (grazing)
+        k = a + int(np.argmax(deviation[sl]))
+        out.append(
+            Intervention(
+                t_start=float(t[a]), t_end=float(t[b]), start=reference[a, :2].copy(), end=reference[b, :2].copy(),
+                max_deviation=float(deviation[k]), where=poses[k, :2].copy(),
+                reference_blocked=bool(blocked[sl].any()), catch_up_time=float(np.sum(mode[sl] == CATCH_UP) * dt),
+            )
+        )  # fmt: skip
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+def step_rows(result: TrackingResult) -> list[dict]:
+    """One CSV row per control step."""
+    rows = []
+    for k in range(len(result.t)):
+        rows.append(
+            {
+                "t": round(float(result.t[k]), 4),
+                "x": round(float(result.poses[k, 0]), 5),
+                "y": round(float(result.poses[k, 1]), 5),
+                "yaw": round(float(result.poses[k, 2]), 5),
+                "ref_x": round(float(result.reference[k, 0]), 5),
+                "ref_y": round(float(result.reference[k, 1]), 5),
+                "ref_yaw": round(float(result.reference[k, 2]), 5),
+                "position_error": round(float(result.position_error[k]), 5),
+                "heading_error": round(float(result.heading_error[k]), 5),
+                "path_deviation": round(float(result.path_deviation[k]), 5),
+                "speed": round(float(result.speed[k]), 4),
+                "clearance": round(float(result.clearance[k]), 4),
+                "mode": str(result.mode[k]),
+                "reference_blocked": int(result.reference_blocked[k]),
+            }
+        )
+    return rows
+
+
+def write_report(result: TrackingResult, out: str | Path = "results", name: str = "track", command: str = ""):
+    """Markdown + CSV + PNG of a run; returns the :class:`sos_nav.experiments.Report` paths."""
+    from .experiments import Report, machine
+    from .reports import markdown_table, write_csv
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md, csv_path, png = out / f"{name}.md", out / f"{name}.csv", out / f"{name}.png"
+    write_csv(csv_path, step_rows(result))
+    plot_tracking(result, png)
+    m = result.metrics
+    where = f"world {result.world!r}" + (f", seed {result.seed}" if result.seed is not None else "")
+    pairs = [
+        ("RMS / max position error (m)", f"{m['rms_position_error']:.4f} / {m['max_position_error']:.4f}"),
+        ("RMS / max heading error (rad)", f"{m['rms_heading_error']:.4f} / {m['max_heading_error']:.4f}"),
+        ("RMS / max path deviation (m)", f"{m['rms_path_deviation']:.4f} / {m['max_path_deviation']:.4f}"),
+        ("final position error (m)", f"{m['final_position_error']:.4f}"),
+        ("collisions", str(m["collisions"])),
+        ("min clearance (m)", f"{m['min_clearance']:.4f}"),
+        ("reference max speed (m/s)", f"{m['reference_max_speed']:.3f}"),
+        ("driven average / max speed (m/s)", f"{m['average_speed']:.3f} / {m['max_speed']:.3f}"),
+        ("duration / reference duration (s)", f"{m['duration']:.2f} / {m['reference_duration']:.2f}"),
+        ("reached the final pose", "yes" if m["reached_end"] else "no"),
+        ("time in catch-up mode (s)", f"{m['catch_up_time']:.2f}"),
+        ("time the reference ran through obstacles (s)", f"{m['reference_blocked_time']:.2f}"),
+        ("uncertified commands", str(m["uncertified_commands"])),
+        ("optimization time avg (ms)", f"{m['optimization_ms_avg']:.3f}"),
+    ]
+    summary = [{"metric": k, "value": v} for k, v in pairs]
+    lines = [
+        f"# Trajectory tracking, {where}",
+        "",
+        f"`{command}`" if command else "",
+        "",
+        f"{len(result.t) - 1} control steps in {result.wall_time:.1f} s on {machine()}.",
+        "Position and heading errors are against the time-indexed reference up to its last time; path "
+        "deviation is the distance from the robot to the reference path. Solver statuses: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(result.statuses.items()))
+        + ".",
+        "",
+        markdown_table(summary),
+        "",
+        "## Interventions (where the driven path bent away from the reference)",
+        "",
+    ]
+    if result.interventions:
+        lines.append(
+            markdown_table(
+                [
+                    {
+                        "#": i + 1,
+                        "t (s)": f"{iv.t_start:.2f} - {iv.t_end:.2f}",
+                        "reference from": f"({iv.start[0]:.2f}, {iv.start[1]:.2f})",
+                        "reference to": f"({iv.end[0]:.2f}, {iv.end[1]:.2f})",
+                        "max bend (m)": f"{iv.max_deviation:.3f}",
+                        "at": f"({iv.where[0]:.2f}, {iv.where[1]:.2f})",
+                        "reference through an obstacle": "yes" if iv.reference_blocked else "no",
+                        "catch-up (s)": f"{iv.catch_up_time:.2f}",
+                    }
+                    for i, iv in enumerate(result.interventions)
+                ]
+            )
+        )
+    else:
+        lines.append(f"None: the robot stayed within {TrackingOptions.bend_threshold} m of the reference path.")
+    lines += ["", f"![tracking]({png.name})", ""]
+    text = "\n".join(lines)
+    md.write_text(text)
+    return Report(md, csv_path, png, text, [])
+
+
+def plot_tracking(result: TrackingResult, path: Path, footprint_every: float = 2.0) -> None:
+    """The map with the reference, the driven path and footprints every ``footprint_every``
+    seconds (interventions marked), above the errors, speed and clearance over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Polygon
+
+    from envs.world_map import WorldMap
+
+    x0, x1, y0, y1 = result.bounds
+    aspect = (y1 - y0) / (x1 - x0)
+    map_h = float(np.clip(12 * aspect, 2.5, 9.0))
+    fig = plt.figure(figsize=(12, map_h + 6.5))
+    gs = fig.add_gridspec(4, 1, height_ratios=[map_h, 2.0, 2.0, 2.0])
+    ax = fig.add_subplot(gs[0])
+    world = WorldMap(result.bounds, result.circles, result.boxes)
+    for x, y, r in world.circles:
+        ax.add_patch(Circle((x, y), r, color="0.35"))
+    for corners in world.box_corners():
+        ax.add_patch(Polygon(corners, color="0.35"))
+    ref = result.trajectory.path_points(0.02)
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference")
+    ax.plot(result.poses[:, 0], result.poses[:, 1], color="tab:blue", lw=1.3, label="driven")
+    step = max(1, int(round(footprint_every / max(float(np.median(np.diff(result.t))), 1e-9))))
+    for pose in result.poses[::step]:
+        ax.add_patch(Polygon(Pose2D(*pose).transform(result.footprint), fill=False, ec="tab:blue", lw=0.6, alpha=0.7))
+    for i, iv in enumerate(result.interventions):
+        ax.plot(*iv.where, "o", color="tab:red", ms=5)
+        ax.annotate(f"{i + 1}: {iv.max_deviation:.2f} m", iv.where, textcoords="offset points", xytext=(4, 6),
+                    fontsize=7, color="tab:red")  # fmt: skip
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title(
+        f"{result.world}: {result.metrics['collisions']} collisions, {len(result.interventions)} interventions"
+    )
+    catch = result.mode == CATCH_UP
+    series = [
+        (gs[1], [(result.position_error, "position error (m)"), (result.path_deviation, "path deviation (m)")]),
+        (gs[2], [(np.abs(result.heading_error), "|heading error| (rad)"), (result.speed, "speed (m/s)")]),
+        (gs[3], [(result.clearance, "clearance (m)")]),
+    ]
+    axes = []
+    for spec, curves in series:
+        a = fig.add_subplot(spec, sharex=axes[0] if axes else None)
+        for y, label in curves:
+            a.plot(result.t, y, lw=1.0, label=label)
+        if catch.any():
+            a.fill_between(result.t, 0, 1, where=catch, transform=a.get_xaxis_transform(), color="tab:orange",
+                           alpha=0.15, label="catch-up mode")  # fmt: skip
+        a.axvline(result.trajectory.t_end, color="0.5", lw=0.8, ls=":")
+        a.grid(alpha=0.3)
+        a.legend(loc="upper right", fontsize=7)
+        axes.append(a)
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
