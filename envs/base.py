@@ -85,6 +85,7 @@ class PlanarNavEnv(gym.Env):
         lidar_noise: float = 0.0,
         region_margin: float = 0.03,
         lookahead: float = 1.0,
+        plan_clearance: float = 0.1,
         goal_tolerance: float = 0.2,
         goal_yaw_tolerance: float = 0.35,
         terminate_on_collision: bool = False,
@@ -102,6 +103,7 @@ class PlanarNavEnv(gym.Env):
         self.omega_max = check_number("omega_max", omega_max)
         self.region_margin = check_number("region_margin", region_margin, allow_zero=True)
         self.lookahead = check_number("lookahead", lookahead)
+        self.plan_clearance = check_number("plan_clearance", plan_clearance, allow_zero=True)
         self.goal_tolerance = check_number("goal_tolerance", goal_tolerance)
         self.goal_yaw_tolerance = check_number("goal_yaw_tolerance", goal_yaw_tolerance)
         self.terminate_on_collision = bool(terminate_on_collision)
@@ -254,6 +256,7 @@ class PlanarNavEnv(gym.Env):
             control_dt=self.control_dt,
             lookahead=self.lookahead,
             block_radius=self._inscribed,
+            prefer_clearance=self.plan_clearance,
         )
         self._progress = self._planner.progress(self.pose.translation)
         obs, info = self._sense(collision=False, terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0))

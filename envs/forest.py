@@ -86,6 +86,7 @@ class ForestEnv(PlanarNavEnv):
     | ``region_margin`` | 0.03 | m each region face keeps from each lidar point, plus half the beam spacing there |
     |  |  | and three standard deviations of ``lidar_noise`` (``env.unwrapped.effective_margin``) |
     | ``lookahead`` | 1.0 | distance of the local reference along the local path, m |
+    | ``plan_clearance`` | 0.1 | m more than the robot needs that replanning first keeps from obstacles (then 0) |
     | ``goal_tolerance``, ``goal_yaw_tolerance`` | 0.2, 0.35 | success tolerances, m and rad |
     | ``terminate_on_collision`` | False | end the episode at the first contact |
     | ``progress_weight``, ``collision_penalty``, ``time_penalty``, ``goal_bonus`` | 1, 10, 0.1, 10 | reward weights |
@@ -110,6 +111,7 @@ class ForestEnv(PlanarNavEnv):
         lidar_noise: float = 0.0,
         region_margin: float = 0.03,
         lookahead: float = 1.0,
+        plan_clearance: float = 0.1,
         goal_tolerance: float = 0.2,
         goal_yaw_tolerance: float = 0.35,
         terminate_on_collision: bool = False,
@@ -136,6 +138,7 @@ class ForestEnv(PlanarNavEnv):
             lidar_noise=lidar_noise,
             region_margin=region_margin,
             lookahead=lookahead,
+            plan_clearance=plan_clearance,
             goal_tolerance=goal_tolerance,
             goal_yaw_tolerance=goal_yaw_tolerance,
             terminate_on_collision=terminate_on_collision,

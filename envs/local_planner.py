@@ -14,6 +14,12 @@ planner does not send the robot at gaps the certified controller must refuse). E
    projection on it, with the heading of the path there; within ``lookahead`` of the goal it is
    the goal pose itself.
 
+Wider gaps first: with ``prefer_clearance`` (the envs' ``plan_clearance``, 0.1 m) every replan
+first grows the obstacles by that much more and falls back to the robot's own inflation only
+when nothing is found. A point path through a gap that barely passes the inscribed radius can
+lead a long body into a pocket it cannot turn in (measured: forest seed 23 stalled there until
+the 300 s limit; with the wider first try it crossed in 80 s).
+
 Progress monitoring: the reactive controller can stall in front of an obstacle whose face
 points at the reference (a local minimum) or at a gap the point planner deems passable but the
 body does not fit. When the robot advances less than ``stall_distance`` along the global path in
@@ -72,6 +78,7 @@ class LocalPlanner:
         max_deviation: float = 0.6,
         backtrack_distance: float = 1.5,
         block_radius: float | None = None,
+        prefer_clearance: float = 0.0,
     ):
         self.global_path = Polyline(global_path)
         self.goal = goal
@@ -84,6 +91,12 @@ class LocalPlanner:
         self.stall_distance, self.max_deviation = float(stall_distance), float(max_deviation)
         self.memory_steps = int(round(memory_time / self.dt))
         self.backtrack_distance = float(backtrack_distance)
+        if not (math.isfinite(prefer_clearance) and prefer_clearance >= 0):
+            raise ValueError(f"prefer_clearance must be >= 0, got {prefer_clearance!r}")
+        # Replanning tries the wider inflation first and falls back to the one the robot needs.
+        self._inflations = (
+            (self.inflation + prefer_clearance, self.inflation) if prefer_clearance > 0 else (self.inflation,)
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -229,20 +242,21 @@ class LocalPlanner:
         return Polyline(np.vstack([pos, end]))
 
     def _replan(self, pos, s_goal, local_goal, obstacles) -> Polyline | None:
-        """The straight line to the local goal if it is clear, else a JPS path, else None."""
+        """The straight line to the local goal if it is clear, else a JPS path, else None; with
+        ``prefer_clearance`` both are first tried with the obstacles grown by that much more."""
         self.n_replans += 1
         straight = self._straight(pos, s_goal, local_goal)
-        if not straight.near(obstacles, self.inflation):
-            return straight
         near = obstacles[np.hypot(*(obstacles - pos).T) < self.sensor_range + 1.0]
-        grid = OccupancyGrid.from_points(near, pos, self.sensor_range, self.resolution, self.inflation)
-        path = plan(grid, pos, straight.points[-1])
-        if path is None or len(path) < 2:
-            logger.debug("JPS found no local path")
-            return None
-        path = Polyline(path)
-        # Only a cell next to the robot is reachable: no way out from here.
-        return path if path.length >= 0.25 * self.lookahead else None
+        for inflation in self._inflations:
+            if not straight.near(obstacles, inflation):
+                return straight
+            grid = OccupancyGrid.from_points(near, pos, self.sensor_range, self.resolution, inflation)
+            path = plan(grid, pos, straight.points[-1])
+            # A path of only a cell or two: no way out from here at this inflation.
+            if path is not None and len(path) >= 2 and Polyline(path).length >= 0.25 * self.lookahead:
+                return Polyline(path)
+        logger.debug("JPS found no local path")
+        return None
 
     def _reference(self, pos: np.ndarray, s_path: float) -> Pose2D:
         goal = self.goal

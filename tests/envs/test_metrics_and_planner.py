@@ -119,6 +119,36 @@ def test_blocked_path_is_replanned_around_the_obstacle():
     assert not again.replanned
 
 
+def _wall_with_gaps(gaps):
+    """Points of a wall across the path at x = 4, y in [-8, 8] (beyond the planning grid), with
+    open ``(y_low, y_high)`` gaps."""
+    y = np.linspace(-8.0, 8.0, 1601)
+    keep = np.ones_like(y, dtype=bool)
+    for lo, hi in gaps:
+        keep &= (y <= lo) | (y >= hi)
+    return np.stack([np.full(keep.sum(), 4.0), y[keep]], axis=1)
+
+
+def _crossing_y(plan) -> float:
+    path = Polyline(plan.path)
+    dense = np.concatenate([path.point_at(s)[0][None] for s in np.linspace(0, path.length, 800)])
+    return float(dense[np.argmin(np.abs(dense[:, 0] - 4.0)), 1])
+
+
+def test_replanning_prefers_the_wider_gap_and_falls_back_to_the_narrow_one():
+    # A 0.6 m gap on the path (passes the 0.2 m inflation) and a 1.2 m gap 1.5 m to the side.
+    wall = _wall_with_gaps([(-0.3, 0.3), (1.0, 2.2)])
+    narrow_first = _planner().update(Pose2D(1.0, 0.0, 0.0), wall)
+    assert abs(_crossing_y(narrow_first)) < 0.3  # no preference: straight through the narrow gap
+    wide_first = _planner(prefer_clearance=0.15).update(Pose2D(1.0, 0.0, 0.0), wall)
+    assert 1.0 + 0.35 - 0.1 <= _crossing_y(wide_first) <= 2.2 - 0.35 + 0.1  # through the wide gap, kept off its sides
+    # Only the narrow gap: the preference cannot be met, so the robot's own inflation is used.
+    only_narrow = _planner(prefer_clearance=0.15).update(Pose2D(1.0, 0.0, 0.0), _wall_with_gaps([(-0.3, 0.3)]))
+    assert abs(_crossing_y(only_narrow)) < 0.3
+    with pytest.raises(ValueError, match="prefer_clearance"):
+        _planner(prefer_clearance=-0.1)
+
+
 def test_stall_blocks_the_path_ahead_and_replans():
     planner = _planner(stall_time=1.0, stall_distance=0.1)
     pose = Pose2D(3.0, 0.0, 0.0)
