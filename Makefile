@@ -1,4 +1,4 @@
-# sos-nav: `make demo` runs the main job, `make test` runs the test suite. Both create .venv.
+# sos-nav: `make demo` runs the main job (a short forest evaluation of ours and the baselines), `make test` runs the test suite. Both create .venv.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -13,8 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) scripts/bench_solver.py --scenarios 200
-	$(PY) scripts/navigate.py --env lturn --robots all --workers 2
+	$(VENV)/bin/sos-nav forest --runs 3 --workers 2 --name demo_forest
 
 test: $(STAMP)
 	$(PY) -m ruff check sos_safety envs agents sos_nav scripts tests
@@ -23,7 +22,8 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
-bench: demo
+bench: $(STAMP)
+	$(PY) scripts/bench_solver.py --scenarios 200
 
 lint: $(STAMP)
 	$(PY) -m ruff check sos_safety envs agents sos_nav scripts tests

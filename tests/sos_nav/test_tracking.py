@@ -32,8 +32,13 @@ def corner_reference(speed: float = 0.3) -> ReferenceTrajectory:
     return ReferenceTrajectory(t, poses)
 
 
-def test_a_reachable_reference_is_tracked_closely():
-    r = track(corner_reference(), "lturn", 0, env_kwargs=WIDE, progress=False)
+@pytest.fixture(scope="module")
+def corner_run():
+    return track(corner_reference(), "lturn", 0, env_kwargs=WIDE, progress=False)
+
+
+def test_a_reachable_reference_is_tracked_closely(corner_run):
+    r = corner_run
     m = r.metrics
     assert m["collisions"] == 0 and m["reached_end"] and m["uncertified_commands"] == 0
     assert m["rms_position_error"] <= 0.02 and m["max_path_deviation"] <= 0.05
@@ -57,22 +62,21 @@ def test_a_reference_through_the_wall_is_bent_without_collisions():
     assert max(iv.max_deviation for iv in r.interventions) == pytest.approx(r.path_deviation[k])
 
 
-def test_a_png_map_gives_the_built_in_worlds_result(tmp_path):
+def test_a_png_map_gives_the_built_in_worlds_result(tmp_path, corner_run):
     world = lturn_world(**WIDE)
     grid = OccupancyMap.from_world_map(world.map, 0.05)
     png = grid.save_png(tmp_path / "lturn.png")
     user_map = OccupancyMap.from_png(png, 0.05, origin=grid.origin)
     np.testing.assert_array_equal(user_map.occupied, grid.occupied)
-    ref = corner_reference()
-    built_in = track(ref, "lturn", 0, env_kwargs=WIDE, progress=False)
-    on_map = track(ref, "map", occupancy_map=user_map, progress=False)
+    built_in = corner_run
+    on_map = track(corner_reference(), "map", occupancy_map=user_map, progress=False)
     np.testing.assert_allclose(on_map.poses, built_in.poses, atol=1e-9)
     for key in ("rms_position_error", "rms_heading_error", "collisions", "reached_end", "min_clearance"):
         assert on_map.metrics[key] == pytest.approx(built_in.metrics[key], abs=1e-9), key
 
 
-def test_report_files(tmp_path):
-    r = track(corner_reference(), "lturn", 0, env_kwargs=WIDE, progress=False)
+def test_report_files(tmp_path, corner_run):
+    r = corner_run
     rep = write_report(r, tmp_path, "t", "sos-nav track ...")
     assert "RMS / max position error" in rep.text and "![tracking](t.png)" in rep.text
     lines = (tmp_path / "t.csv").read_text().splitlines()
