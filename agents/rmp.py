@@ -11,9 +11,9 @@ its own task space, a Jacobian ``J_i`` from se(2) to that space and a metric ``M
 and the command is the twist ``v = a* * 1 s``, with its translation scaled into the disk
 ``|v_xy| <= v_max`` (the speed limit our controller obeys) and ``omega`` clipped. As in the
 authors' system it is recomputed at ``rate_hz = 10`` and held in between (the env steps at
-50 Hz). ``w_i`` are the preset's weights (:data:`PRESETS`). Every metric is ``activation * base`` with the activation
-floored at ``ACTIVATION_FLOOR = 0.01``; ``logistic(d; o, k) = 1 / (1 + exp(-k (d - o)))`` and
-``inverse_logistic = 1 - logistic``.
+50 Hz). ``w_i`` are the preset's weights (:data:`PRESETS`). Every metric is
+``activation * base`` with the activation floored at ``ACTIVATION_FLOOR = 0.01``;
+``logistic(d; o, k) = 1 / (1 + exp(-k (d - o)))`` and ``inverse_logistic = 1 - logistic``.
 
 Policies (``v`` the last applied twist, read from the observation; ``d_g`` the distance to the
 local goal = ``info["reference"]``):
@@ -33,13 +33,13 @@ local goal = ``info["reference"]``):
   obstacle, i.e. along ``n``), same Jacobian and metric.
 
 Control points: the centre and the four footprint bounding-box corners ``(+-L/2, +-W/2)``.
-Their radii are scaled to the robot, as the authors scaled theirs to ANYmal: the centre's is half
-the footprint's width plus ``clearance`` and each corner's is ``clearance`` (0.02 m), so the
-control points' disks cover the body's sides and corners. The authors' own radii (0.35 m and
-0.36 m around the corners) describe a robot about 0.7 m wide; on the 0.3 m x 0.63 m rectangle
-they inflate the body to about 1.35 m x 1.0 m, every 0.4-1 m forest gap reads as blocked, all
-obstacle distances sit at the 0.01 m floor and the robot creeps (measured: 0 of 4 forest runs
-reached the goal in 180 s; with the scaled radii 2 of 2 did, in 75-94 s).
+Their radii are scaled to the robot, as the authors sized theirs for ANYmal: the centre's is
+half the footprint's width plus ``clearance`` and each corner's is ``clearance`` (0.02 m), so the
+control points' disks cover the body's sides and corners. The authors' own radii (0.35 m at the
+centre, 0.36 m at each corner) inflate the 0.3 m x 0.63 m rectangle to about 1.35 m x 1.0 m:
+every 0.4-1 m forest gap reads as blocked, all obstacle distances sit at the 0.01 m floor and the
+robot creeps (measured: 0 of 4 forest runs reached the goal in 180 s; with the scaled radii 2 of
+2 did, in 75-94 s).
 
 This controller is **not certified**: :meth:`RMPAgent.predict` reports ``certified=False``, so
 :func:`agents.rollout.rollout` counts every moving command as uncertified; that is expected for

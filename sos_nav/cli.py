@@ -73,7 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--map", default=None, help="occupancy map: .png (dark = occupied) or .npy (nonzero = occupied)")
     p.add_argument("--seed", type=int, default=0, help="world seed (built-in worlds)")
     p.add_argument("--resolution", type=float, default=None, help="map cell size, m (needed with --map)")
-    p.add_argument("--origin", default="0,0", help="map lower-left corner x,y in m (default: 0,0)")
+    p.add_argument(
+        "--origin", default="0,0", help="map lower-left corner x,y in m (default: 0,0; negative: --origin=-1.5,2)"
+    )
     p.add_argument("--negate", action="store_true", help="PNG: light pixels are occupied")
     p.add_argument("--robot", default="rectangle", help="shape name (default: rectangle)")
     p.add_argument("--max-lag", type=float, default=0.3, help="m behind the reference before catch-up mode")

@@ -19,7 +19,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .evaluation import METHODS, RunResult, make_jobs, run_jobs
-from .reports import forest_tables, indoor_table, lturn_table, markdown_table, plot_trajectories, run_rows, track
+from .reports import (
+    forest_tables,
+    group_by,
+    indoor_table,
+    lturn_table,
+    markdown_table,
+    plot_trajectories,
+    run_rows,
+    track,
+)
 from .reports import write_csv as _write_csv
 
 logger = logging.getLogger(__name__)
@@ -44,12 +53,18 @@ def machine() -> str:
     return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
 
 
-def _check_methods(methods: Sequence[str]) -> list[str]:
-    methods = list(methods)
+def _sweep(world, methods, robots, seeds, env_kwargs, max_steps, workers, backend, progress, desc):
+    """Every method on the same robots and seeds; returns ``(results, wall seconds)``."""
+    methods, seeds = list(methods), list(seeds)
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"unknown or no method(s) {unknown}; choose from {sorted(METHODS)}")
-    return methods
+    if not seeds:
+        raise ValueError("runs must be >= 1")
+    jobs = make_jobs(world, methods, robots, seeds, env_kwargs, max_steps)
+    t0 = time.perf_counter()
+    results = run_jobs(jobs, workers, backend, progress, desc=desc)
+    return results, time.perf_counter() - t0
 
 
 def _write(
@@ -69,7 +84,14 @@ def _write(
     md, csv_path, png = out / f"{name}.md", out / f"{name}.csv", out / f"{name}.png"
     rows = run_rows(results)
     _write_csv(csv_path, rows)
-    tracks = [track(r, f"{METHODS[r.job.method][0]}, {r.job.robot}") for r in shown]
+    several_robots = len({r.job.robot for r in shown}) > 1
+    several_methods = len({r.job.method for r in shown}) > 1 or not several_robots
+
+    def label(r: RunResult) -> str:
+        parts = [METHODS[r.job.method][0]] * several_methods + [r.job.robot] * several_robots
+        return ", ".join(parts)
+
+    tracks = [track(r, label(r)) for r in shown]
     plot_trajectories(tracks, png, footprint_every)
     text = "\n".join(
         [
@@ -109,17 +131,14 @@ def reproduce_lturn(
     footprint_every: int = 40,
 ) -> Report:
     """Table I: each robot geometry through the L-turn; solve time per step beside the paper's."""
-    methods = _check_methods(methods)
-    jobs = make_jobs("lturn", methods, robots, [0], env_kwargs)
-    t0 = time.perf_counter()
-    results = run_jobs(jobs, workers, backend, progress, desc="L-turn runs")
-    wall = time.perf_counter() - t0
+    results, wall = _sweep("lturn", methods, robots, [0], env_kwargs, None, workers, backend, progress, "L-turn runs")
     tables = "## Table I: optimization time per control step\n\n" + "\n\n".join(
-        f"### {METHODS[m][0]}\n\n" + lturn_table([r for r in results if r.job.method == m]) for m in methods
+        f"### {METHODS[m][0]}\n\n" + lturn_table(rs) for m, rs in group_by(results, "method").items()
     )
     notes = (
-        "The paper solves one SDP per step with a generic solver on an i7-1195G7 laptop; ours is the "
-        "same relaxation solved by the exact planar path (sos_safety), timed per step here."
+        "The paper solves its moment relaxation (an SDP) every step on an i7-1195G7 laptop; ours solves "
+        "the same certified problem exactly by its three screw branches (method='auto'), timed per step "
+        "on the machine above."
     )
     return _write(out, name, "L-turn, Table I", command, tables, notes, results, results, wall, footprint_every)
 
@@ -142,16 +161,10 @@ def reproduce_forest(
     footprint_every: int = 100,
 ) -> Report:
     """Tables II and III: every method on the same ``runs`` forests (seeds ``first_seed`` ...)."""
-    methods = _check_methods(methods)
-    if runs < 1:
-        raise ValueError(f"runs must be >= 1, got {runs}")
     seeds = range(first_seed, first_seed + runs)
-    jobs = make_jobs("forest", methods, [robot], seeds, env_kwargs, max_steps)
-    t0 = time.perf_counter()
-    results = run_jobs(jobs, workers, backend, progress, desc="forest runs")
-    wall = time.perf_counter() - t0
-    shown_seeds = set(seeds[:figure_seeds])
-    shown = [r for r in results if r.job.seed in shown_seeds]
+    results, wall = _sweep("forest", methods, [robot], seeds, env_kwargs, max_steps, workers, backend, progress,
+                           "forest runs")  # fmt: skip
+    shown = [r for r in results if r.job.seed in set(seeds[:figure_seeds])]
     notes = (
         "Success rate counts runs that reached the goal, as the paper does (its RMP (agg.) has 100 % "
         "success with 1.27 collisions per run); collision-free success also needs zero contacts. "
@@ -191,14 +204,9 @@ def reproduce_indoor(
     footprint_every: int = 75,
 ) -> Report:
     """The Unitree A1 walking through ``runs`` random rooms: collisions, falls, average speed."""
-    methods = _check_methods(methods)
-    if runs < 1:
-        raise ValueError(f"runs must be >= 1, got {runs}")
     seeds = range(first_seed, first_seed + runs)
-    jobs = make_jobs("indoor", methods, ["rectangle"], seeds, env_kwargs, max_steps)
-    t0 = time.perf_counter()
-    results = run_jobs(jobs, workers, backend, progress, desc="A1 runs")
-    wall = time.perf_counter() - t0
+    results, wall = _sweep("indoor", methods, ["rectangle"], seeds, env_kwargs, max_steps, workers, backend,
+                           progress, "A1 runs")  # fmt: skip
     shown = [r for r in results if r.job.seed in set(seeds[:figure_seeds])]
     tables = "## IndoorA1 traversal\n\n" + indoor_table(results)
     notes = (

@@ -10,7 +10,8 @@ The robot cannot always be where the clock says: the reference may run through a
 the certified command may be slower than the reference. The runner then switches to **catch-up
 mode**, in which the reference is the point ``lookahead`` metres (the env's, 1 m) beyond the
 robot's closest point on the trajectory's path, along a path that the env's local planner
-re-plans around what the lidar sees (Jump Point Search, as in the forest). It switches when
+re-plans around what the lidar sees (Jump Point Search, as in the forest; in the L-turn, which
+has no planner, the reference is then the trajectory's final pose). It switches when
 
 * the reference footprint over the next ``preview`` seconds (inflated by ``blocked_margin``)
   contains a lidar return (the reference is about to run through an obstacle), or
@@ -295,6 +296,7 @@ def track(
         result = _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncertified, footprint,
                          world_map, opts, wall)  # fmt: skip
         result.metrics["optimization_ms_avg"] = 1e3 * float(np.mean(solve_times))
+        result.extras["options"] = opts
         return result
     finally:
         env.close()
@@ -314,8 +316,8 @@ def _check_inside(trajectory: ReferenceTrajectory, bounds) -> None:
 
 def _next_mode(mode, trajectory, t, pose, points, footprint, opts) -> str:
     """The mode for the next step from the robot's pose and the lidar points (world frame) now."""
-    ahead = np.arange(t, t + opts.preview + 1e-9, 0.1)
-    blocked = any(footprint.contains_any(trajectory.sample(s), points, opts.blocked_margin) for s in ahead)
+    ahead = trajectory.sample_many(np.arange(t, t + opts.preview + 1e-9, 0.1))
+    blocked = any(footprint.contains_any(Pose2D(*p), points, opts.blocked_margin) for p in ahead)
     ref = trajectory.sample(t)
     lag = math.hypot(pose.x - ref.x, pose.y - ref.y)
     if mode == TIME:
@@ -490,7 +492,8 @@ def write_report(result: TrackingResult, out: str | Path = "results", name: str 
             )
         )
     else:
-        lines.append(f"None: the robot stayed within {TrackingOptions.bend_threshold} m of the reference path.")
+        threshold = result.extras.get("options", TrackingOptions()).bend_threshold
+        lines.append(f"None: the robot stayed within {threshold} m of the reference path.")
     lines += ["", f"![tracking]({png.name})", ""]
     text = "\n".join(lines)
     md.write_text(text)

@@ -48,7 +48,7 @@ _SMALL_ANGLE = 1e-9
 
 
 # --------------------------------------------------------------------------------------------
-# SE(2) exp / log (vectorized, private)
+# SE(2) exp / log, vectorized over segments (sos_safety.se2_exp / se2_log are the scalar forms)
 # --------------------------------------------------------------------------------------------
 def _wrap(a: np.ndarray) -> np.ndarray:
     """Wrap angles to ``[-pi, pi)`` (same convention as :func:`sos_safety.geometry.wrap_angle`)."""

@@ -61,7 +61,8 @@ def se2_exp(twist: np.ndarray, dt: float) -> Pose2D:
         # Second-order series of sin(phi)/phi and (1 - cos(phi))/phi.
         a, b = 1.0 - phi * phi / 6.0, phi / 2.0
     else:
-        a, b = math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
+        # 2 sin^2(phi / 2) = 1 - cos(phi) without the cancellation at small phi.
+        a, b = math.sin(phi) / phi, 2.0 * math.sin(0.5 * phi) ** 2 / phi
     x = (a * vx - b * vy) * dt
     y = (b * vx + a * vy) * dt
     return Pose2D(x, y, phi)
@@ -78,7 +79,7 @@ def se2_log(pose: Pose2D) -> np.ndarray:
     if abs(th) < 1e-9:
         a, b = 1.0 - th * th / 6.0, th / 2.0
     else:
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th
+        a, b = math.sin(th) / th, 2.0 * math.sin(0.5 * th) ** 2 / th
     x, y = float(pose.x), float(pose.y)
     det = a * a + b * b
     return np.array([(a * x + b * y) / det, (-b * x + a * y) / det, th])

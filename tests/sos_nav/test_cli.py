@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sos_nav.cli import main
@@ -77,3 +78,46 @@ def test_ray_backend_without_ray_is_a_clear_error(tmp_path, monkeypatch, capsys)
     with pytest.raises(SystemExit):
         main(["forest", "--runs", "1", "--backend", "ray", "--max-steps", "5", "--out", str(tmp_path)])
     assert "pip install 'sos-nav[cluster]'" in capsys.readouterr().err
+
+
+def test_track_on_a_built_in_world_and_on_a_png_map(tmp_path, capsys):
+    from envs import OccupancyMap
+    from envs.worlds import lturn_world
+
+    from .test_tracking import WIDE, corner_reference
+
+    csv_path = corner_reference().to_csv(tmp_path / "ref.csv")
+    argv = ["track", "--trajectory", str(csv_path), "--world", "lturn", "--env-arg", "corridor_width=1.0"]
+    assert main([*argv, "--out", str(tmp_path), "--name", "a", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "summary: RMS position error" in out and "0 collisions" in out and f"report: {tmp_path / 'a.md'}" in out
+    grid = OccupancyMap.from_world_map(lturn_world(**WIDE).map, 0.05)
+    png = grid.save_png(tmp_path / "lturn.png")
+    origin = f"{grid.origin[0]},{grid.origin[1]}"
+    argv = ["track", "--trajectory", str(csv_path), "--map", str(png), "--resolution", "0.05", f"--origin={origin}"]
+    assert main([*argv, "--out", str(tmp_path), "--name", "b", "--no-progress"]) == 0
+    a = (tmp_path / "a.csv").read_text().splitlines()
+    b = (tmp_path / "b.csv").read_text().splitlines()
+    assert a == b  # the same run, step for step
+
+
+@pytest.mark.parametrize(
+    "content, extra, message",
+    [
+        ("t,x,y,yaw\n0,0.6,0.5,0\n0,1.0,0.5,0\n", [], "line 3: time"),
+        ("t,x,y\n0,0.6,0.5\n1,1.0,0.5\n", [], "missing column"),
+        ("t,x,y,yaw\n0,0.6,0.5,0\n1,nan,0.5,0\n", [], "line 3: NaN in x"),
+        ("t,x,y,yaw\n0,0.6,0.5,0\n1,1.0,0.5,0\n", ["--map", "m.png"], "needs --resolution"),
+        ("t,x,y,yaw\n0,0.6,0.5,0\n1,1.0,0.5,0\n", ["--map", "m.png", "--resolution", "0"], "resolution"),
+    ],
+)
+def test_track_bad_input_names_the_line_or_option(tmp_path, monkeypatch, capsys, content, extra, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ref.csv").write_text(content)
+    from envs import OccupancyMap
+
+    OccupancyMap(np.zeros((10, 10)), 0.1).save_png(tmp_path / "m.png")
+    with pytest.raises(SystemExit) as exc:
+        main(["track", "--trajectory", "ref.csv", *(extra or ["--world", "lturn"])])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
