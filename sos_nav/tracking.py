@@ -17,8 +17,11 @@ has no planner, the reference is then the trajectory's final pose). It switches 
   contains a lidar return (the reference is about to run through an obstacle), or
 * the robot is more than ``max_lag`` metres from the time-indexed reference,
 
-and returns to time mode once the reference ahead is clear and the robot is within
-``resume_lag`` of it. After the trajectory's last time the reference is its final pose; the run
+and returns to time mode once the reference ahead is clear and the robot has caught up: it is
+within ``resume_lag`` of the time-indexed reference or as far along the path. Catch-up never
+runs ahead of the clock: a robot more than ``max_lead`` metres (along the path) ahead of the
+time-indexed reference **waits** where it is (its reference is its own pose) until the clock
+catches up. After the trajectory's last time the reference is its final pose; the run
 ends when the robot is within ``goal_tolerance`` (and ``goal_yaw_tolerance``) of it, after
 ``timeout`` more seconds, or at a fall of a legged robot.
 
@@ -26,9 +29,10 @@ Reported per step (CSV) and summarized (Markdown): position error ``|p(t) - p_re
 heading error against the time-indexed reference, path deviation (distance from the robot to
 the reference path, however late), speed, clearance (to the nearest obstacle, from PyBullet),
 the mode. **Interventions** are the intervals in which the robot left the reference path by more
-than ``bend_threshold`` or tracked in catch-up mode; each is reported with where it began and
-ended, how far the path was bent (the largest path deviation) and whether the reference itself
-ran through an obstacle there (its footprint, checked against the world's true obstacles).
+than ``bend_threshold``; each is reported with the stretch of the reference path it bent (by
+arc length: the robot may be late), how far (the largest path deviation), and whether the
+reference itself ran through an obstacle there (its footprint every 0.05 s, checked against the
+world's true obstacles). Time in catch-up mode is reported per run and per intervention.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 from tqdm import tqdm
 
+from envs.polyline import Polyline
 from sos_safety import InputError, Pose2D
 from sos_safety.geometry import wrap_angle
 
@@ -51,7 +56,7 @@ from .trajectory import ReferenceTrajectory
 
 logger = logging.getLogger(__name__)
 
-TIME, CATCH_UP = "time", "catch-up"
+TIME, CATCH_UP, WAIT = "time", "catch-up", "wait"
 
 
 @dataclass(frozen=True)
@@ -60,15 +65,24 @@ class TrackingOptions:
 
     max_lag: float = 0.3  # m
     resume_lag: float = 0.1  # m
+    max_lead: float = 0.3  # m along the path
     preview: float = 0.6  # s of reference checked against the lidar
     blocked_margin: float = 0.03  # m
     goal_tolerance: float = 0.1  # m
     goal_yaw_tolerance: float = 0.2  # rad
-    timeout: float | None = None  # s after the last reference time; default max(30, duration / 2)
+    timeout: float | None = None  # s after the last reference time; default max(60, duration)
     bend_threshold: float = 0.1  # m of path deviation that counts as an intervention
 
     def __post_init__(self):
-        for name in ("max_lag", "resume_lag", "preview", "goal_tolerance", "goal_yaw_tolerance", "bend_threshold"):
+        for name in (
+            "max_lag",
+            "resume_lag",
+            "max_lead",
+            "preview",
+            "goal_tolerance",
+            "goal_yaw_tolerance",
+            "bend_threshold",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be positive, got {value!r}")
@@ -86,8 +100,8 @@ class Intervention:
 
     t_start: float
     t_end: float
-    start: np.ndarray  # reference position at t_start
-    end: np.ndarray  # reference position at t_end
+    start: np.ndarray  # where on the reference path the bend began (the robot's projection)
+    end: np.ndarray  # ... and ended
     max_deviation: float  # m, largest distance from the robot to the reference path
     where: np.ndarray  # robot position at the largest deviation
     reference_blocked: bool  # the reference footprint overlapped an obstacle in the interval
@@ -105,7 +119,7 @@ class TrackingResult:
     poses: np.ndarray  # (T, 3) driven
     reference: np.ndarray  # (T, 3) time-indexed reference x_ref(t)
     commanded: np.ndarray  # (T, 3) the reference the controller was given (world frame)
-    mode: np.ndarray  # (T,) TIME / CATCH_UP
+    mode: np.ndarray  # (T,) TIME / CATCH_UP / WAIT
     position_error: np.ndarray
     heading_error: np.ndarray
     path_deviation: np.ndarray
@@ -159,18 +173,24 @@ class _Footprint:
         return out
 
 
-def _path_distances(path: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Distance from each point ``(T, 2)`` to the polyline ``path`` ``(K, 2)`` (vectorized)."""
+def _project(path: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length of the nearest point on the polyline ``path`` ``(K, 2)`` and the distance to it,
+    for each point ``(T, 2)`` (vectorized, in chunks that keep points x segments small)."""
     a, b = path[:-1], path[1:]
     d = b - a
-    L2 = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    out = np.empty(len(points))
-    for k in range(0, len(points), 512):  # chunks keep (points x segments) small
+    seg = np.sqrt(np.einsum("ij,ij->i", d, d))
+    cum = np.r_[0.0, np.cumsum(seg)]
+    L2 = np.maximum(seg**2, 1e-18)
+    s_out, d_out = np.empty(len(points)), np.empty(len(points))
+    for k in range(0, len(points), 512):
         P = points[k : k + 512, None, :]
-        s = np.clip(np.einsum("pij,ij->pi", P - a, d) / L2, 0.0, 1.0)
-        q = a + s[..., None] * d
-        out[k : k + 512] = np.sqrt(np.min(np.sum((P - q) ** 2, axis=-1), axis=1))
-    return out
+        u = np.clip(np.einsum("pij,ij->pi", P - a, d) / L2, 0.0, 1.0)
+        dist2 = np.sum((P - (a + u[..., None] * d)) ** 2, axis=-1)
+        j = np.argmin(dist2, axis=1)
+        rows = np.arange(len(j))
+        s_out[k : k + 512] = cum[j] + u[rows, j] * seg[j]
+        d_out[k : k + 512] = np.sqrt(dist2[rows, j])
+    return s_out, d_out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -226,7 +246,7 @@ def track(
     if not isinstance(trajectory, ReferenceTrajectory):
         raise InputError(f"trajectory must be a ReferenceTrajectory, got {type(trajectory).__name__}")
     opts = options or TrackingOptions()
-    timeout = opts.timeout if opts.timeout is not None else max(30.0, 0.5 * trajectory.duration)
+    timeout = opts.timeout if opts.timeout is not None else max(60.0, trajectory.duration)
     env = make_env(trajectory, world, occupancy_map, robot, env_kwargs, max_episode_steps=None)
     try:
         u = env.unwrapped
@@ -246,6 +266,7 @@ def track(
             )
         agent = SOSTrackerAgent.for_env(env)
         footprint = _Footprint(u._footprint)
+        line = Polyline(trajectory.path_points(0.05))
         angles = u._lidar.angles
         max_range = u.lidar_range
 
@@ -268,9 +289,9 @@ def track(
             ranges = np.asarray(obs[: len(angles)], dtype=float)
             hit = ranges < max_range - 1e-6
             points = pose.transform(np.stack([np.cos(angles[hit]), np.sin(angles[hit])], axis=1) * ranges[hit, None])
-            mode = _next_mode(mode, trajectory, t, pose, points, footprint, opts)
+            mode = _next_mode(mode, trajectory, t, pose, points, footprint, opts, line)
             t_next = t + dt
-            u.set_reference(trajectory.sample(t_next + dt) if mode == TIME else None)
+            u.set_reference({TIME: trajectory.sample(t_next + dt), CATCH_UP: None, WAIT: pose}[mode])
             obs, _, terminated, truncated, info = env.step(action)
             t = t_next
             bar.update()
@@ -314,7 +335,7 @@ def _check_inside(trajectory: ReferenceTrajectory, bounds) -> None:
         )
 
 
-def _next_mode(mode, trajectory, t, pose, points, footprint, opts) -> str:
+def _next_mode(mode, trajectory, t, pose, points, footprint, opts, line) -> str:
     """The mode for the next step from the robot's pose and the lidar points (world frame) now."""
     ahead = trajectory.sample_many(np.arange(t, t + opts.preview + 1e-9, 0.1))
     blocked = any(footprint.contains_any(Pose2D(*p), points, opts.blocked_margin) for p in ahead)
@@ -322,7 +343,10 @@ def _next_mode(mode, trajectory, t, pose, points, footprint, opts) -> str:
     lag = math.hypot(pose.x - ref.x, pose.y - ref.y)
     if mode == TIME:
         return CATCH_UP if blocked or lag > opts.max_lag else TIME
-    return TIME if not blocked and lag <= opts.resume_lag else CATCH_UP
+    lead = line.project(pose.translation)[0] - line.project(ref.translation)[0]  # m along the path
+    if not blocked and (lag <= opts.resume_lag or lead >= 0.0):
+        return TIME
+    return WAIT if lead > opts.max_lead else CATCH_UP
 
 
 def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncertified, footprint, world_map, opts, wall):
@@ -332,11 +356,16 @@ def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncerti
     position_error = np.hypot(*(poses[:, :2] - reference[:, :2]).T)
     heading_error = np.array([wrap_angle(a - b) for a, b in zip(poses[:, 2], reference[:, 2], strict=True)])
     path = trajectory.path_points(0.02)
-    path_deviation = _path_distances(path, poses[:, :2])
+    s_robot, path_deviation = _project(path, poses[:, :2])
     speed = np.r_[0.0, np.hypot(*np.diff(poses[:, :2], axis=0).T) / np.diff(t)]
     mode = np.asarray(rec["mode"])
-    blocked = footprint.overlaps(world_map, reference)
-    interventions = _interventions(t, reference, poses, mode, path_deviation, blocked, opts.bend_threshold)
+    # Where the reference itself runs through obstacles: its footprint every 0.05 s of its clock.
+    ref_t = np.arange(trajectory.t0, trajectory.t_end + 0.05, 0.05)
+    ref_poses = trajectory.sample_many(ref_t)
+    ref_blocked = footprint.overlaps(world_map, ref_poses)
+    s_ref, _ = _project(path, ref_poses[:, :2])
+    blocked = ref_blocked[np.clip(np.round((t - trajectory.t0) / 0.05).astype(int), 0, len(ref_t) - 1)]
+    interventions = _bends(t, poses, mode, s_robot, path_deviation, path, s_ref, ref_blocked, opts.bend_threshold)
     during = t <= trajectory.t_end + 1e-9
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     metrics = {
@@ -356,7 +385,8 @@ def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncerti
         "reference_duration": float(trajectory.duration),
         "reached_end": bool(reached),
         "catch_up_time": float(np.sum(mode[1:] == CATCH_UP) * dt),
-        "reference_blocked_time": float(np.sum(blocked[1:]) * dt),
+        "wait_time": float(np.sum(mode[1:] == WAIT) * dt),
+        "reference_blocked_time": float(np.sum(ref_blocked) * 0.05),
         "interventions": len(interventions),
         "uncertified_commands": int(uncertified),
     }
@@ -371,14 +401,14 @@ def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncerti
     )  # fmt: skip
 
 
-def _interventions(t, reference, poses, mode, deviation, blocked, threshold, gap: float = 0.5) -> list[Intervention]:
-    """Merge the steps that deviate, track in catch-up mode or whose reference is blocked."""
-    active = (deviation > threshold) | (mode == CATCH_UP)
-    flagged = active | blocked
-    out: list[Intervention] = []
-    idx = np.flatnonzero(flagged)
+def _bends(t, poses, mode, s_robot, deviation, path, s_ref, ref_blocked, threshold, gap: float = 0.5):
+    """The intervals in which the robot was more than ``threshold`` off the reference path (merged
+    across gaps under ``gap`` seconds), each located by arc length along the path: the robot lags in
+    time, so whether the reference ran through an obstacle there is read off the reference samples
+    whose path position lies within the interval's span (plus 0.3 m either side)."""
+    idx = np.flatnonzero(deviation > threshold)
     if not len(idx):
-        return out
+        return []
     groups, start, prev = [], idx[0], idx[0]
     for k in idx[1:]:
         if t[k] - t[prev] > gap:
@@ -387,16 +417,19 @@ def _interventions(t, reference, poses, mode, deviation, blocked, threshold, gap
         prev = k
     groups.append((start, prev))
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    line = Polyline(path)
+    out = []
     for a, b in groups:
         sl = slice(a, b + 1)
-        if not active[sl].any():
-            continue  # the reference touched an obstacle but the robot stayed on it (grazing)
+        s_lo, s_hi = float(s_robot[sl].min()), float(s_robot[sl].max())
+        near = (s_ref >= s_lo - 0.3) & (s_ref <= s_hi + 0.3)
         k = a + int(np.argmax(deviation[sl]))
         out.append(
             Intervention(
-                t_start=float(t[a]), t_end=float(t[b]), start=reference[a, :2].copy(), end=reference[b, :2].copy(),
+                t_start=float(t[a]), t_end=float(t[b]), start=line.point_at(s_lo)[0], end=line.point_at(s_hi)[0],
                 max_deviation=float(deviation[k]), where=poses[k, :2].copy(),
-                reference_blocked=bool(blocked[sl].any()), catch_up_time=float(np.sum(mode[sl] == CATCH_UP) * dt),
+                reference_blocked=bool(ref_blocked[near].any()),
+                catch_up_time=float(np.sum(mode[sl] == CATCH_UP) * dt),
             )
         )  # fmt: skip
     return out
@@ -451,7 +484,7 @@ def write_report(result: TrackingResult, out: str | Path = "results", name: str 
         ("driven average / max speed (m/s)", f"{m['average_speed']:.3f} / {m['max_speed']:.3f}"),
         ("duration / reference duration (s)", f"{m['duration']:.2f} / {m['reference_duration']:.2f}"),
         ("reached the final pose", "yes" if m["reached_end"] else "no"),
-        ("time in catch-up mode (s)", f"{m['catch_up_time']:.2f}"),
+        ("time in catch-up mode / waiting for the clock (s)", f"{m['catch_up_time']:.2f} / {m['wait_time']:.2f}"),
         ("time the reference ran through obstacles (s)", f"{m['reference_blocked_time']:.2f}"),
         ("uncertified commands", str(m["uncertified_commands"])),
         ("optimization time avg (ms)", f"{m['optimization_ms_avg']:.3f}"),
@@ -480,8 +513,8 @@ def write_report(result: TrackingResult, out: str | Path = "results", name: str 
                     {
                         "#": i + 1,
                         "t (s)": f"{iv.t_start:.2f} - {iv.t_end:.2f}",
-                        "reference from": f"({iv.start[0]:.2f}, {iv.start[1]:.2f})",
-                        "reference to": f"({iv.end[0]:.2f}, {iv.end[1]:.2f})",
+                        "path from": f"({iv.start[0]:.2f}, {iv.start[1]:.2f})",
+                        "path to": f"({iv.end[0]:.2f}, {iv.end[1]:.2f})",
                         "max bend (m)": f"{iv.max_deviation:.3f}",
                         "at": f"({iv.where[0]:.2f}, {iv.where[1]:.2f})",
                         "reference through an obstacle": "yes" if iv.reference_blocked else "no",
@@ -541,7 +574,7 @@ def plot_tracking(result: TrackingResult, path: Path, footprint_every: float = 2
     ax.set_title(
         f"{result.world}: {result.metrics['collisions']} collisions, {len(result.interventions)} interventions"
     )
-    catch = result.mode == CATCH_UP
+    catch = result.mode != TIME
     series = [
         (gs[1], [(result.position_error, "position error (m)"), (result.path_deviation, "path deviation (m)")]),
         (gs[2], [(np.abs(result.heading_error), "|heading error| (rad)"), (result.speed, "speed (m/s)")]),
@@ -554,7 +587,7 @@ def plot_tracking(result: TrackingResult, path: Path, footprint_every: float = 2
             a.plot(result.t, y, lw=1.0, label=label)
         if catch.any():
             a.fill_between(result.t, 0, 1, where=catch, transform=a.get_xaxis_transform(), color="tab:orange",
-                           alpha=0.15, label="catch-up mode")  # fmt: skip
+                           alpha=0.15, label="catch-up / wait")  # fmt: skip
         a.axvline(result.trajectory.t_end, color="0.5", lw=0.8, ls=":")
         a.grid(alpha=0.3)
         a.legend(loc="upper right", fontsize=7)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from envs import OccupancyMap
+from envs.polyline import Polyline
 from envs.worlds import lturn_world
 from sos_nav.tracking import CATCH_UP, TIME, TrackingOptions, track, write_report
 from sos_nav.trajectory import ReferenceTrajectory
@@ -60,6 +61,10 @@ def test_a_reference_through_the_wall_is_bent_without_collisions():
     # the reported bend is the driven path's distance from the reference there
     k = int(np.argmax(r.path_deviation))
     assert max(iv.max_deviation for iv in r.interventions) == pytest.approx(r.path_deviation[k])
+    # catch-up never runs ahead of the clock by more than max_lead (plus a step's travel)
+    line = Polyline(ref.path_points(0.05))
+    lead = [line.project(p[:2])[0] - line.project(q[:2])[0] for p, q in zip(r.poses, r.reference, strict=True)]
+    assert max(lead) <= TrackingOptions().max_lead + 0.5 * 0.02 + 1e-6
 
 
 def test_a_png_map_gives_the_built_in_worlds_result(tmp_path, corner_run):
