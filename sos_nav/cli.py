@@ -1,4 +1,4 @@
-"""The ``sos-nav`` command: reproduce the paper's experiments, train RL agents.
+"""The ``sos-nav`` command: reproduce the paper's experiments, track trajectories, train RL agents.
 
     sos-nav lturn                                  # Table I: four shapes round the L-turn
     sos-nav forest --runs 30 --workers 2           # Tables II and III: ours, RMP x2, circle CBF
