@@ -13,7 +13,7 @@ import pytest
 from sos_nav.cli import main
 
 
-@pytest.mark.parametrize("command", ["lturn", "forest", "a1", "train"])
+@pytest.mark.parametrize("command", ["lturn", "forest", "a1", "track", "train"])
 def test_help_for_each_command(command, capsys):
     with pytest.raises(SystemExit) as exc:
         main([command, "--help"])
