@@ -246,10 +246,12 @@ class LocalPlanner:
         ``prefer_clearance`` both are first tried with the obstacles grown by that much more."""
         self.n_replans += 1
         straight = self._straight(pos, s_goal, local_goal)
-        near = obstacles[np.hypot(*(obstacles - pos).T) < self.sensor_range + 1.0]
+        near = None
         for inflation in self._inflations:
             if not straight.near(obstacles, inflation):
                 return straight
+            if near is None:
+                near = obstacles[np.hypot(*(obstacles - pos).T) < self.sensor_range + 1.0]
             grid = OccupancyGrid.from_points(near, pos, self.sensor_range, self.resolution, inflation)
             path = plan(grid, pos, straight.points[-1])
             # A path of only a cell or two: no way out from here at this inflation.

@@ -37,6 +37,20 @@ class Polyline:
         k = int(np.argmin(d2))
         return float(self._cum[k] + t[k] * self._seg[k]), math.sqrt(d2[k])
 
+    def project_many(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`project` for many points ``(T, 2)`` at once: arrays ``s`` and ``distance``."""
+        P = np.asarray(points, dtype=float).reshape(-1, 2)
+        s_out, d_out = np.empty(len(P)), np.empty(len(P))
+        for k in range(0, len(P), 512):  # chunks keep the (points x segments) arrays small
+            R = P[k : k + 512, None, :] - self._a
+            t = np.clip(np.einsum("pij,ij->pi", R, self._ab) / self._L2, 0.0, 1.0)
+            d2 = np.sum((R - t[..., None] * self._ab) ** 2, axis=-1)
+            j = np.argmin(d2, axis=1)
+            rows = np.arange(len(j))
+            s_out[k : k + 512] = self._cum[j] + t[rows, j] * self._seg[j]
+            d_out[k : k + 512] = np.sqrt(d2[rows, j])
+        return s_out, d_out
+
     def segment_at(self, s: float) -> int:
         """Index of the segment that holds arc length ``s`` (clamped)."""
         return min(max(int(np.searchsorted(self._cum, s, side="right")) - 1, 0), len(self._seg) - 1)

@@ -25,6 +25,7 @@ from envs.planning import OccupancyGrid, plan
 from envs.robots import densify, footprint_polygon, make_robot
 from envs.worlds import forest_world
 from sos_nav.trajectory import ReferenceTrajectory
+from sos_safety import Pose2D
 
 logger = logging.getLogger(__name__)
 
@@ -53,17 +54,12 @@ def planned_reference(world, footprint: np.ndarray, speed: float, yaw_rate: floa
         traj = time_parametrize(smooth, speed, yaw_rate)
         # The boundary suffices along a continuous motion: an obstacle must cross it to get inside.
         samples = traj.sample_many(np.arange(traj.t0, traj.t_end, 0.05))
-        pts = np.vstack([_pose_points(p, boundary) for p in samples])
+        pts = np.vstack([Pose2D(*p).transform(boundary) for p in samples])
         worst = float(np.min(world.map.distance(pts)))
         logger.info("inflation %.2f: %.1f m, min clearance %.3f m", inflation, traj.length, worst)
         if worst >= clearance:
             return traj, inflation, worst
     raise RuntimeError("no inflation gave a reference with the requested clearance")
-
-
-def _pose_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return pts @ np.array([[c, s], [-s, c]]) + pose[:2]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -18,25 +18,22 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from sos_nav.evaluation import BACKENDS, METHODS, WORLDS, make_jobs, parse_env_args, run_jobs
-from sos_nav.reports import markdown_table, plot_trajectories, run_rows, track, write_csv
+from sos_nav.reports import markdown_table, plot_trajectories, run_rows, summarize, track, write_csv
 
 ROBOTS = ("rectangle", "triangle", "diamond", "hexagon", "ellipse")
 
 
-def _summary(rows: list[dict]) -> str:
-    n = len(rows)
-    succ = sum(r["success"] for r in rows)
-    coll = [r["collisions"] for r in rows]
-    err = [r["tracking_error_m"] for r in rows]
+def _summary(results) -> str:
+    st = summarize(results)
+    n = st["runs"]
+    succ = int(round(st["collision_free_success_rate"] * n))
+    (c0, c1, c_avg), (e0, e1, e_avg) = st["collisions"], st["tracking_error"]
     return (
         f"Runs: {n}; success {succ}/{n} ({100.0 * succ / n:.0f} %); collisions per run "
-        f"min / max / avg {min(coll)} / {max(coll)} / {np.mean(coll):.2f}; tracking error min / max / avg "
-        f"{min(err):.3f} / {max(err):.3f} / {np.mean(err):.3f} m; average speed "
-        f"{np.mean([r['average_speed_m_s'] for r in rows]):.3f} m/s; falls {sum(r['falls'] for r in rows)}; "
-        f"uncertified commands {sum(r['uncertified_commands'] for r in rows)}."
+        f"min / max / avg {c0:.0f} / {c1:.0f} / {c_avg:.2f}; tracking error min / max / avg "
+        f"{e0:.3f} / {e1:.3f} / {e_avg:.3f} m; average speed {st['average_speed']:.3f} m/s; falls {st['falls']}; "
+        f"uncertified commands {st['uncertified']}."
     )
 
 
@@ -75,7 +72,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     command = "python scripts/navigate.py " + " ".join(argv if argv is not None else sys.argv[1:])
     shown = [{k: v for k, v in r.items() if k != "statuses"} for r in rows]
     title = f"{METHODS[args.method][0]}, {WORLDS[args.env]}"
-    report = f"# {title}\n\n`{command}`\n\n{markdown_table(shown)}\n\n{_summary(rows)}\n"
+    report = f"# {title}\n\n`{command}`\n\n{markdown_table(shown)}\n\n{_summary(results)}\n"
     (out / f"{stem}.md").write_text(report)
     write_csv(out / f"{stem}.csv", rows)
     plot_trajectories(

@@ -44,11 +44,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import ConvexHull
 from tqdm import tqdm
 
 from envs.polyline import Polyline
-from sos_safety import InputError, Pose2D
+from envs.robots import densify
+from sos_safety import InputError, Polygon, Pose2D
 from sos_safety.geometry import wrap_angle
 
 from .evaluation import WORLDS
@@ -144,24 +144,18 @@ class _Footprint:
     """The robot's (convex, containing) footprint: point-in tests and samples for overlap checks."""
 
     def __init__(self, vertices: np.ndarray):
-        self.vertices = np.asarray(vertices, dtype=float)
-        eq = ConvexHull(self.vertices).equations  # n . x + c <= 0 inside, |n| = 1
-        self.normals, self.offsets = eq[:, :2], eq[:, 2]
+        self.polygon = Polygon(vertices)
+        self.vertices = self.polygon.vertices
         lo, hi = self.vertices.min(axis=0), self.vertices.max(axis=0)
         xs, ys = np.arange(lo[0], hi[0] + 1e-9, 0.04), np.arange(lo[1], hi[1] + 1e-9, 0.04)
         grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
-        inside = grid[np.all(grid @ self.normals.T + self.offsets <= 0, axis=1)]
-        edges = np.roll(self.vertices, -1, axis=0) - self.vertices
-        u = np.linspace(0.0, 1.0, 12, endpoint=False)
-        boundary = (self.vertices[:, None, :] + u[None, :, None] * edges[:, None, :]).reshape(-1, 2)
-        self.samples = np.vstack([boundary, inside])
+        self.samples = np.vstack([densify(self.vertices, 12), grid[self.polygon.contains(grid)]])
 
     def contains_any(self, pose: Pose2D, points_world: np.ndarray, margin: float) -> bool:
         """Whether any world point lies in the footprint at ``pose`` grown by ``margin`` (its faces)."""
         if not len(points_world):
             return False
-        local = pose.inverse().transform(points_world)
-        return bool(np.any(np.all(local @ self.normals.T + self.offsets <= margin, axis=1)))
+        return bool(np.any(self.polygon.contains(pose.inverse().transform(points_world), tol=margin)))
 
     def overlaps(self, world_map, poses: np.ndarray) -> np.ndarray:
         """Per pose ``(T, 3)``: does the footprint there overlap a true obstacle (sampled, 4 cm)?"""
@@ -171,26 +165,6 @@ class _Footprint:
         for k, p in enumerate(poses):
             out[k] = bool(np.min(world_map.distance(Pose2D(*p).transform(self.samples))) <= 0.0)
         return out
-
-
-def _project(path: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Arc length of the nearest point on the polyline ``path`` ``(K, 2)`` and the distance to it,
-    for each point ``(T, 2)`` (vectorized, in chunks that keep points x segments small)."""
-    a, b = path[:-1], path[1:]
-    d = b - a
-    seg = np.sqrt(np.einsum("ij,ij->i", d, d))
-    cum = np.r_[0.0, np.cumsum(seg)]
-    L2 = np.maximum(seg**2, 1e-18)
-    s_out, d_out = np.empty(len(points)), np.empty(len(points))
-    for k in range(0, len(points), 512):
-        P = points[k : k + 512, None, :]
-        u = np.clip(np.einsum("pij,ij->pi", P - a, d) / L2, 0.0, 1.0)
-        dist2 = np.sum((P - (a + u[..., None] * d)) ** 2, axis=-1)
-        j = np.argmin(dist2, axis=1)
-        rows = np.arange(len(j))
-        s_out[k : k + 512] = cum[j] + u[rows, j] * seg[j]
-        d_out[k : k + 512] = np.sqrt(dist2[rows, j])
-    return s_out, d_out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -355,15 +329,15 @@ def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncerti
     reference = np.array([trajectory.sample(s).as_array() for s in t])
     position_error = np.hypot(*(poses[:, :2] - reference[:, :2]).T)
     heading_error = np.array([wrap_angle(a - b) for a, b in zip(poses[:, 2], reference[:, 2], strict=True)])
-    path = trajectory.path_points(0.02)
-    s_robot, path_deviation = _project(path, poses[:, :2])
+    path = Polyline(trajectory.path_points(0.02))
+    s_robot, path_deviation = path.project_many(poses[:, :2])
     speed = np.r_[0.0, np.hypot(*np.diff(poses[:, :2], axis=0).T) / np.diff(t)]
     mode = np.asarray(rec["mode"])
     # Where the reference itself runs through obstacles: its footprint every 0.05 s of its clock.
     ref_t = np.arange(trajectory.t0, trajectory.t_end + 0.05, 0.05)
     ref_poses = trajectory.sample_many(ref_t)
     ref_blocked = footprint.overlaps(world_map, ref_poses)
-    s_ref, _ = _project(path, ref_poses[:, :2])
+    s_ref, _ = path.project_many(ref_poses[:, :2])
     blocked = ref_blocked[np.clip(np.round((t - trajectory.t0) / 0.05).astype(int), 0, len(ref_t) - 1)]
     interventions = _bends(t, poses, mode, s_robot, path_deviation, path, s_ref, ref_blocked, opts.bend_threshold)
     during = t <= trajectory.t_end + 1e-9
@@ -417,7 +391,6 @@ def _bends(t, poses, mode, s_robot, deviation, path, s_ref, ref_blocked, thresho
         prev = k
     groups.append((start, prev))
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    line = Polyline(path)
     out = []
     for a, b in groups:
         sl = slice(a, b + 1)
@@ -426,7 +399,7 @@ def _bends(t, poses, mode, s_robot, deviation, path, s_ref, ref_blocked, thresho
         k = a + int(np.argmax(deviation[sl]))
         out.append(
             Intervention(
-                t_start=float(t[a]), t_end=float(t[b]), start=line.point_at(s_lo)[0], end=line.point_at(s_hi)[0],
+                t_start=float(t[a]), t_end=float(t[b]), start=path.point_at(s_lo)[0], end=path.point_at(s_hi)[0],
                 max_deviation=float(deviation[k]), where=poses[k, :2].copy(),
                 reference_blocked=bool(ref_blocked[near].any()),
                 catch_up_time=float(np.sum(mode[sl] == CATCH_UP) * dt),

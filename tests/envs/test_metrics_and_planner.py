@@ -86,6 +86,16 @@ def test_polyline_projection_and_points():
         Polyline(np.zeros((1, 2)))
 
 
+def test_project_many_matches_project_point_by_point():
+    rng = np.random.default_rng(4)
+    line = Polyline(np.cumsum(rng.normal(size=(40, 2)), axis=0))
+    pts = rng.uniform(-8, 8, size=(1100, 2))  # more than one chunk
+    s, d = line.project_many(pts)
+    expected = np.array([line.project(p) for p in pts])
+    np.testing.assert_allclose(s, expected[:, 0], atol=1e-12)
+    np.testing.assert_allclose(d, expected[:, 1], atol=1e-12)
+
+
 def _planner(**kw):
     path = np.array([[0.0, 0.0], [20.0, 0.0]])
     goal = Pose2D(20.0, 0.0, 0.0)
