@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench lint clean
+.PHONY: demo test test-slow bench reproduce lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,11 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
+
+# Every report README.md and BENCHMARKS.md cite, into docs/results/ (hours on 2 cores; see
+# docs/results/README.md for each part's command and wall time, PARTS=forest,a1 for some of them).
+reproduce: $(STAMP)
+	$(PY) scripts/reproduce_all.py $(if $(PARTS),--only $(PARTS),)
 
 bench: $(STAMP)
 	$(PY) scripts/bench_solver.py --scenarios 200

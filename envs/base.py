@@ -32,6 +32,47 @@ from .worlds import World
 
 logger = logging.getLogger(__name__)
 
+#: Contacts are judged on the whole motion of a step to this depth, metres: a penetration of the
+#: true body deeper than this at any instant between two control steps is never missed.
+CONTACT_TOLERANCE = 1e-3
+#: Lowest ``control_rate`` (Hz). The contact check holds at any rate (it subdivides the step);
+#: below this the lidar and the local planner's one-lookahead reference lose their meaning.
+MIN_CONTROL_RATE = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactCheck:
+    """How one control step's motion met the world (the true world, not the robot's belief).
+
+    Attributes:
+        clearance: smallest distance, over the whole step, from the robot's true body to the
+            nearest obstacle (m; <= 0 means contact, ``-clearance`` the penetration depth).
+        touching: the true body touched an obstacle at some instant of the step.
+        end_clearance: the true body's clearance at the end of the step (m).
+        footprint_clearance: the footprint prism's smallest clearance over the step (the geometry
+            the controllers certify); equal to ``clearance`` where the footprint is the body
+            (kinematic robots).
+        footprint_touching: the footprint prism touched an obstacle during the step.
+        footprint_end_touching: the footprint prism is in contact at the end of the step.
+    """
+
+    clearance: float
+    touching: bool
+    end_clearance: float
+    footprint_clearance: float
+    footprint_touching: bool
+    footprint_end_touching: bool
+
+    @property
+    def end_touching(self) -> bool:
+        """The true body is in contact at the end of the step."""
+        return self.end_clearance <= 0.0
+
+    @property
+    def penetration(self) -> float:
+        """Deepest penetration of the true body during the step, m (0 without contact)."""
+        return max(0.0, -self.clearance)
+
 
 class StageTimings(Mapping):
     """Seconds spent per stage of the step (``lidar``, ``planning``, ``free_region``, ``collision``).
@@ -98,9 +139,16 @@ class PlanarNavEnv(gym.Env):
         super().__init__()
         self.robot: Shape = make_robot(robot)
         self.control_rate = check_number("control_rate", control_rate)
+        if self.control_rate < MIN_CONTROL_RATE:
+            raise ConfigError(f"control_rate must be >= {MIN_CONTROL_RATE:g} Hz, got {control_rate!r}")
         self.control_dt = 1.0 / self.control_rate
         self.v_max = check_number("v_max", v_max)
         self.omega_max = check_number("omega_max", omega_max)
+        if self.omega_max * self.control_dt >= math.pi:
+            raise ConfigError(
+                f"omega_max / control_rate must be below pi (a step turns less than half a turn), got "
+                f"{omega_max!r} rad/s at {control_rate!r} Hz"
+            )
         self.region_margin = check_number("region_margin", region_margin, allow_zero=True)
         self.lookahead = check_number("lookahead", lookahead)
         self.plan_clearance = check_number("plan_clearance", plan_clearance, allow_zero=True)
@@ -148,6 +196,8 @@ class PlanarNavEnv(gym.Env):
         )
         self._footprint = footprint_polygon(self.robot)
         self._inscribed = inscribed_radius(self.robot)
+        # The collision prism's circumradius: no point of it moves faster than |v| + |w| r.
+        self._prism_radius = float(np.linalg.norm(self._footprint, axis=1).max())
 
         n = lidar_beams
         big = 1e3
@@ -205,6 +255,45 @@ class PlanarNavEnv(gym.Env):
         self._scene.set_robot_pose(pose)
         return pose
 
+    def _judge_contact(self, start: Pose2D, twist: np.ndarray) -> ContactCheck:
+        """Contact of the true body over the motion of the step just taken, from ``start``
+        (the pose before the step) under the constant body ``twist`` held for ``control_dt``.
+
+        The kinematic robot's body is its prism, moved exactly on SE(2). Conservative
+        advancement: at a pose with clearance ``c`` no point of the prism can reach an obstacle
+        before it has moved ``c``, and no point moves faster than ``|v| + |omega| r`` (``r`` the
+        prism's circumradius), so the next pose checked is ``c / (|v| + |omega| r)`` later (at
+        least ``CONTACT_TOLERANCE`` worth of motion). Hence a contact deeper than
+        :data:`CONTACT_TOLERANCE` at any instant of the step is found, at any control rate; in
+        the open it costs the one query at the end pose that an end-pose check costs.
+        """
+        scene, radius = self._scene, self.robot.radius
+        speed = float(np.hypot(twist[0], twist[1]) + abs(twist[2]) * self._prism_radius)
+        c = self._clearance
+        lowest, touching, t = c, c <= 0.0, 0.0
+        if speed > 0.0:
+            while True:
+                t += max(c, CONTACT_TOLERANCE) / speed
+                if t >= self.control_dt:
+                    break
+                pose = start.compose(se2_exp(twist, t))
+                scene.set_robot_pose(pose)
+                c = scene.clearance(pose, radius)
+                lowest = min(lowest, c)
+                touching = touching or c <= 0.0
+        scene.set_robot_pose(self.pose)
+        end = scene.clearance(self.pose, radius)
+        lowest = min(lowest, end)
+        touching = touching or end <= 0.0
+        self._clearance = end
+        return ContactCheck(lowest, touching, end, lowest, touching, end <= 0.0)
+
+    def _judge_contact_at_rest(self) -> ContactCheck:
+        """Contact of the true body where it stands now (``reset``)."""
+        c = self._scene.clearance(self.pose, self.robot.radius)
+        self._clearance = c
+        return ContactCheck(c, c <= 0.0, c, c, c <= 0.0, c <= 0.0)
+
     def _failed(self) -> bool:
         """An episode-ending failure of the robot itself (a fall); never for kinematic robots."""
         return False
@@ -234,16 +323,19 @@ class PlanarNavEnv(gym.Env):
         world = self._with_options(world, options)
         self.world = world
         self.pose = self._place_robot(world.start)
-        if self.validate_start or (options and "start" in options):
-            clearance = self._scene.clearance(self.pose, self.robot.radius)
-            if clearance <= 0.0:
-                raise InputError(
-                    f"start pose ({world.start.x:.3f}, {world.start.y:.3f}, {world.start.yaw:.3f}) puts the robot "
-                    f"inside an obstacle (clearance {clearance:.3f} m)"
-                )
+        t0 = time.perf_counter()
+        contact = self._judge_contact_at_rest()
+        t_collision = time.perf_counter() - t0
+        if (self.validate_start or (options and "start" in options)) and contact.footprint_clearance <= 0.0:
+            raise InputError(
+                f"start pose ({world.start.x:.3f}, {world.start.y:.3f}, {world.start.yaw:.3f}) puts the robot "
+                f"inside an obstacle (clearance {contact.footprint_clearance:.3f} m)"
+            )
         self.twist = np.zeros(3)
         self.collisions = 0
-        self._in_contact = False
+        self.footprint_collisions = 0
+        self._in_contact = contact.end_touching
+        self._footprint_in_contact = contact.footprint_end_touching
         self.steps = 0
         self.trajectory = [self.pose.translation]
         self._extractor.reset()
@@ -259,7 +351,12 @@ class PlanarNavEnv(gym.Env):
             prefer_clearance=self.plan_clearance,
         )
         self._progress = self._planner.progress(self.pose.translation)
-        obs, info = self._sense(collision=False, terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0))
+        obs, info = self._sense(
+            contact=contact,
+            onsets=(False, False),
+            terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0),
+            t_collision=t_collision,
+        )
         return obs, info
 
     def set_reference(self, reference: Pose2D | None) -> None:
@@ -301,17 +398,22 @@ class PlanarNavEnv(gym.Env):
         # Documented clipping rule: each component is clipped to the action box independently.
         a = np.clip(a, self.action_space.low, self.action_space.high)
         self.twist = a
+        start = self.pose
         self.pose = self._advance(a)
         self.steps += 1
         self.trajectory.append(self.pose.translation)
 
+        # Contact onsets: a contact during this step's motion that did not carry over from the
+        # end of the previous step. Judged on the true body; the footprint prism's separately.
         t0 = time.perf_counter()
-        clearance = self._scene.clearance(self.pose, self.robot.radius)
+        contact = self._judge_contact(start, a)
         t_collision = time.perf_counter() - t0
-        touching = clearance <= 0.0
-        onset = touching and not self._in_contact
-        self._in_contact = touching
+        onset = contact.touching and not self._in_contact
+        footprint_onset = contact.footprint_touching and not self._footprint_in_contact
+        self._in_contact = contact.end_touching
+        self._footprint_in_contact = contact.footprint_end_touching
         self.collisions += int(onset)
+        self.footprint_collisions += int(footprint_onset)
 
         progress = self._planner.progress(self.pose.translation)
         reached = self._goal_reached()
@@ -324,7 +426,7 @@ class PlanarNavEnv(gym.Env):
         }
         self._progress = progress
         obs, info = self._sense(
-            collision=onset, terms=terms, clearance=clearance, t_collision=t_collision, reached=reached
+            contact=contact, onsets=(onset, footprint_onset), terms=terms, t_collision=t_collision, reached=reached
         )
         terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
@@ -356,10 +458,10 @@ class PlanarNavEnv(gym.Env):
     def _sense(
         self,
         *,
-        collision: bool,
+        contact: ContactCheck,
+        onsets: tuple[bool, bool],
         terms: dict,
-        clearance: float | None = None,
-        t_collision: float = 0.0,
+        t_collision: float,
         reached: bool | None = None,
     ):
         t0 = time.perf_counter()
@@ -379,11 +481,6 @@ class PlanarNavEnv(gym.Env):
             scan.points, reference.translation, scan.hit_ranges, world_pose=self.pose
         )
         t3 = time.perf_counter()
-        if clearance is None:
-            t_c = time.perf_counter()
-            clearance = self._scene.clearance(self.pose, self.robot.radius)
-            t_collision = time.perf_counter() - t_c
-            self._in_contact = clearance <= 0.0
         goal = self.world.goal.relative_to(self.pose)
         obs = np.concatenate(
             [
@@ -404,9 +501,13 @@ class PlanarNavEnv(gym.Env):
             "free_region": region.region,
             "free_region_status": region.status,
             "local_path": np.array(local_path),  # a copy: infos must not share mutable data
-            "collision": bool(collision),
+            "collision": bool(onsets[0]),
             "collisions": self.collisions,
-            "clearance": float(clearance),
+            "clearance": float(contact.clearance),
+            "penetration": float(contact.penetration),
+            "footprint_collision": bool(onsets[1]),
+            "footprint_collisions": self.footprint_collisions,
+            "footprint_clearance": float(contact.footprint_clearance),
             "progress": self._progress,
             "distance_to_goal": float(np.hypot(*(self.world.goal.translation - self.pose.translation))),
             "reward_terms": terms,

@@ -5,7 +5,10 @@ Definitions (per run):
 * **pose tracking error**: root-mean-square, over the control steps, of the distance from the
   robot's position to the local reference path it was given at that step (``info["local_path"]``:
   the global path, or the JPS path when replanned; the corridor centreline in the L-turn), m;
-* **collisions**: number of contact onsets (``info["collisions"]`` at the end);
+* **collisions**: number of contact onsets of the robot's true body on the whole motion between
+  control steps (``info["collisions"]`` at the end; :meth:`envs.base.PlanarNavEnv._judge_contact`);
+  ``footprint_collisions`` the same for the footprint prism the controllers certify, and
+  ``max_penetration`` the deepest penetration of the true body, m;
 * **success**: the goal was reached (``info["is_success"]``) with zero collisions (and no fall);
 * **average speed**: path length over traversing time, m/s; **falls** (legged robots);
 * **eta** ``= D_a / D_s``: driven path length over the straight start-goal distance;
@@ -38,7 +41,9 @@ class EpisodeRecorder:
     map_times: list = field(default_factory=list)
     solve_times: list = field(default_factory=list)
     clearances: list = field(default_factory=list)
+    penetrations: list = field(default_factory=list)
     collisions: int = 0
+    footprint_collisions: int = 0
     falls: int = 0  # legged robots (info["falls"])
     success: bool = False
     start: np.ndarray | None = None
@@ -66,9 +71,11 @@ class EpisodeRecorder:
         if map_time is not None:
             self.map_times.append(map_time)
         self.clearances.append(info["clearance"])
+        self.penetrations.append(info.get("penetration", 0.0))
         if solve_time is not None:
             self.solve_times.append(solve_time)
         self.collisions = int(info["collisions"])
+        self.footprint_collisions = int(info.get("footprint_collisions", self.collisions))
         self.falls = int(info.get("falls", 0))
         self.success = self.success or bool(info.get("is_success", False))
 
@@ -100,5 +107,7 @@ def episode_metrics(record: EpisodeRecorder) -> dict:
         "map_processing_ms": {k: 1e3 * v for k, v in _stats(record.map_times).items()},
         "optimization_ms": {k: 1e3 * v for k, v in _stats(record.solve_times).items()},
         "min_clearance": float(np.min(record.clearances)) if record.clearances else float("nan"),
+        "max_penetration": float(np.max(record.penetrations)) if record.penetrations else 0.0,
+        "footprint_collisions": record.footprint_collisions,
         "steps": steps,
     }

@@ -21,7 +21,7 @@ import pybullet as p
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_utils import markdown_table  # noqa: E402
+from report_utils import markdown_table, publish  # noqa: E402
 
 from envs.a1 import A1Simulation  # noqa: E402
 
@@ -43,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per timed loop")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default="results", help="report folder (writes bench_a1.md)")
     args = parser.parse_args(argv)
     if args.seconds <= 0 or args.repeats < 1:
         parser.error("--seconds must be > 0 and --repeats >= 1")
@@ -75,11 +76,24 @@ def main(argv: list[str] | None = None) -> int:
             }
         )
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(
+    machine = (
         f"Machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} CPUs, "
         f"load average {load:.2f}, Python {platform.python_version()}, physics 500 Hz"
     )
-    print(markdown_table(rows))
+    command = "python scripts/bench_a1.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    text = "\n".join(
+        [
+            "# A1 real-time factor",
+            "",
+            f"`{command.strip()}`, {time.strftime('%Y-%m-%d')}. {machine}.",
+            "",
+            f"Best of {args.repeats} per loop, after the stand-up.",
+            "",
+            markdown_table(rows),
+            "",
+        ]
+    )
+    publish(args.out, "bench_a1.md", text)
     return 0
 
 

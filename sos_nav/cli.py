@@ -1,6 +1,6 @@
 """The ``sos-nav`` command: reproduce the paper's experiments, track trajectories, train RL agents.
 
-    sos-nav lturn                                  # Table I: four shapes round the L-turn
+    sos-nav lturn                                  # Table I: every shape round the L-turn
     sos-nav forest --runs 30 --workers 2           # Tables II and III: ours, RMP x2, circle CBF
     sos-nav forest --runs 4 --backend ray          # the same sweep on Ray (RAY_ADDRESS or local)
     sos-nav a1 --runs 10 --workers 2               # the walking A1 through random rooms
@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,track,train}")
 
-    p = sub.add_parser("lturn", help="Table I: solve times of the four shapes in the L-turn")
+    p = sub.add_parser("lturn", help="Table I: solve times of the paper's four shapes and the rectangle in the L-turn")
     p.add_argument("--robots", default=",".join(experiments.LTURN_ROBOTS), help="comma-separated shape names")
     _common(p, "sos", 2, "lturn")
     p.set_defaults(sub_parser=p)

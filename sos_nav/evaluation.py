@@ -56,6 +56,14 @@ def _sos(env):
     return SOSTrackerAgent.for_env(env)
 
 
+@_register("sos_paper", "Ours (paper weights, end pose only)")
+def _sos_paper(env):
+    """The paper's settings as written: ``Q_R = 0.1 I`` and only the end pose certified."""
+    from agents import SOSTrackerAgent
+
+    return SOSTrackerAgent.for_env(env, Q_R=0.1 * np.eye(4), certify_sweep=False, sweep_substeps=1)
+
+
 @_register("rmp_conservative", "RMP (cons.)")
 def _rmp_conservative(env):
     from agents import RMPAgent
@@ -117,7 +125,7 @@ class RunResult:
     job: Job
     metrics: dict
     statuses: dict
-    uncertified: int
+    uncertified: int  # moving commands that leave the step's free region (independent check)
     poses: np.ndarray
     wall_time: float
     circles: np.ndarray
@@ -126,6 +134,7 @@ class RunResult:
     footprint: np.ndarray
     goal: np.ndarray
     reference_path: np.ndarray
+    false_claims: int = 0  # commands the agent called certified that fail the independent check
 
     def per_seed(self) -> dict:
         """The numbers two runs of the same job must agree on (used to compare backends)."""
@@ -161,6 +170,7 @@ def run_job(job: Job) -> RunResult:
             footprint=np.asarray(u._footprint),
             goal=world.goal.as_array(),
             reference_path=np.asarray(world.path),
+            false_claims=episode.false_claims,
         )
     finally:
         env.close()

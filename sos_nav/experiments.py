@@ -33,8 +33,8 @@ from .reports import write_csv as _write_csv
 
 logger = logging.getLogger(__name__)
 
-LTURN_ROBOTS = ("triangle", "diamond", "hexagon", "ellipse")
-FOREST_METHODS = ("sos", "rmp_conservative", "rmp_aggressive", "cbf")
+LTURN_ROBOTS = ("triangle", "diamond", "hexagon", "ellipse", "rectangle")
+FOREST_METHODS = ("sos", "sos_paper", "rmp_conservative", "rmp_aggressive", "cbf")
 
 
 @dataclass
@@ -168,8 +168,13 @@ def reproduce_forest(
     notes = (
         "Success rate counts runs that reached the goal, as the paper does (its RMP (agg.) has 100 % "
         "success with 1.27 collisions per run); collision-free success also needs zero contacts. "
-        "Traversing time averages the runs that reached the goal. Only our controller certifies its "
-        "commands; every baseline command that moves the robot counts as uncertified. The paper's "
+        "Traversing time averages the runs that reached the goal. Contacts are judged on the whole "
+        "motion between control steps (envs.base.PlanarNavEnv._judge_contact, 1 mm depth), for every "
+        "method alike. Every executed command of every method goes through the same independent check "
+        "(agents.rollout.command_certified: start pose and swept motion inside that step's free region); "
+        "the row counts those that would have left it. 'Ours (paper weights, end pose only)' is the "
+        "paper's setting as written: Q_R = 0.1 I and only the pose at t + dt certified; the default "
+        "uses Q_R = I and certifies the whole motion over the step. The paper's "
         "forest was never released: ours is generated from the seed with the same size, rising "
         "density and 0.4 m narrowest passage, so rows compare in kind, not world for world."
     )

@@ -74,6 +74,8 @@ def run_rows(results: Sequence[RunResult]) -> list[dict]:
                 "map_processing_avg_ms": round(m["map_processing_ms"]["avg"], 3),
                 "min_clearance_m": round(m["min_clearance"], 4),
                 "uncertified_commands": r.uncertified,
+                "false_certified_claims": r.false_claims,
+                "max_penetration_m": round(m.get("max_penetration", 0.0), 4),
                 "statuses": json.dumps(r.statuses, sort_keys=True),
                 "wall_time_s": round(r.wall_time, 1),
             }
@@ -109,7 +111,10 @@ def summarize(results: Sequence[RunResult]) -> dict:
         "average_speed": float(np.mean([x["average_speed"] for x in m])),
         "falls": int(sum(x["falls"] for x in m)),
         "uncertified": int(sum(r.uncertified for r in results)),
+        "false_claims": int(sum(r.false_claims for r in results)),
+        "commands": int(sum(x["steps"] for x in m)),
         "min_clearance": float(min(x["min_clearance"] for x in m)),
+        "max_penetration": float(max(x.get("max_penetration", 0.0) for x in m)),
     }
 
 
@@ -163,6 +168,7 @@ def forest_tables(results: Sequence[RunResult]) -> str:
         row(
             "collisions per run min / max / avg", lambda s: _counts(s["collisions"]), lambda p: _counts(p["collisions"])
         ),
+        row("deepest penetration over all runs (m)", lambda s: _f(s["max_penetration"]), lambda p: "-"),
         row("success rate (goal reached)", lambda s: _pct(s["success_rate"]), lambda p: _pct(p["success_rate"])),
         row("collision-free success", lambda s: _pct(s["collision_free_success_rate"]), lambda p: "-"),
         row("eta = D_a / D_s", lambda s: _f(s["eta"]), lambda p: _f(p["eta"])),
@@ -171,7 +177,11 @@ def forest_tables(results: Sequence[RunResult]) -> str:
         row("map processing (ms)", lambda s: _f(s["map_processing_ms"]), lambda p: _f(p["map_processing_ms"])),
         row("optimization (ms)", lambda s: _f(s["optimization_ms"][2]), lambda p: _f(p["optimization_ms"], 2)),
         row("traversing (s)", lambda s: _f(s["traversing_time_s"], 1), lambda p: _f(p["traversing_time_s"], 1)),
-        row("uncertified commands (all runs)", lambda s: str(s["uncertified"]), lambda p: "-"),
+        row(
+            "commands leaving the free region (independent check, all runs)",
+            lambda s: f"{s['uncertified']:,} of {s['commands']:,}",
+            lambda p: "-",
+        ),
         row("min clearance over all runs (m)", lambda s: _f(s["min_clearance"]), lambda p: "-"),
     ]
     return "\n".join(
@@ -205,6 +215,7 @@ def lturn_table(results: Sequence[RunResult]) -> str:
                 "geometry": robot,
                 "runs": s["runs"],
                 "collisions": int(sum(r.metrics["collisions"] for r in rs)),
+                "deepest penetration (m)": _f(s["max_penetration"]),
                 "reached goal": f"{int(round(s['success_rate'] * s['runs']))}/{s['runs']}",
                 "solve min / max / avg (ms)": f"{lo:.2f} / {hi:.2f} / {s['optimization_ms'][2]:.2f}",
                 "paper min / max / avg (ms)": _triple(p, 2) if p else "-",
@@ -227,7 +238,8 @@ def indoor_table(results: Sequence[RunResult]) -> str:
                 "method": METHODS[name][0],
                 "runs": s["runs"],
                 "collision-free success": _pct(s["collision_free_success_rate"]),
-                "collisions min / max / avg": _counts(s["collisions"]),
+                "body contacts min / max / avg": _counts(s["collisions"]),
+                "footprint contacts (all runs)": int(sum(r.metrics.get("footprint_collisions", 0) for r in rs)),
                 "falls": s["falls"],
                 "tracking error min / max / avg (m)": _triple(s["tracking_error"]),
                 "average speed (m/s)": _f(s["average_speed"]),

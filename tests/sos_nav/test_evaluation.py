@@ -29,11 +29,16 @@ def test_jobs_are_validated():
 
 
 def test_every_method_has_a_label_and_builds():
-    assert set(METHODS) == {"sos", "rmp_conservative", "rmp_aggressive", "cbf", "cbf3"}
+    assert set(METHODS) == {"sos", "sos_paper", "rmp_conservative", "rmp_aggressive", "cbf", "cbf3"}
     for name in METHODS:
         r = run_job(Job("lturn", name, "rectangle", 0, max_steps=5))
         assert r.metrics["steps"] == 5 and len(r.poses) == 6
-        assert r.uncertified == (0 if name == "sos" else sum(np.any(r.poses[1:] != r.poses[:-1], axis=1)))
+        # Every command goes through the same independent check: ours never fails it and never
+        # claims a certificate it does not have; a baseline's count is at most its moving steps.
+        moving = int(sum(np.any(r.poses[1:] != r.poses[:-1], axis=1)))
+        assert r.false_claims == 0 and 0 <= r.uncertified <= moving
+        if name.startswith("sos"):
+            assert r.uncertified == 0
 
 
 def test_make_jobs_runs_every_method_on_the_same_seeds():

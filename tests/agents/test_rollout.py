@@ -1,0 +1,51 @@
+"""The independent command check of :mod:`agents.rollout` against a brute-force sweep."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.rollout import command_certified
+from sos_safety import Polygon, Polytope, se2_exp
+
+RECT = Polygon.rectangle(length=0.63, width=0.3)
+
+
+def brute_force_margin(robot: Polygon, region: Polytope, twist, dt: float, n: int = 2000) -> float:
+    """Smallest face slack of the robot's vertices at n + 1 poses along the motion (the start included)."""
+    worst = np.inf
+    for t in np.linspace(0.0, dt, n + 1):
+        pts = se2_exp(twist, t).transform(robot.vertices)
+        worst = min(worst, float((region.b - pts @ region.A.T).min()))
+    return worst
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    half=st.tuples(st.floats(0.35, 0.8), st.floats(0.35, 0.8), st.floats(0.16, 0.6), st.floats(0.16, 0.6)),
+    twist=st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0)),
+    dt=st.floats(0.02, 1.0),
+)
+def test_command_check_is_sound_and_tight_against_a_dense_sweep(half, twist, dt):
+    front, back, left, right = half
+    region = Polytope(
+        np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), np.array([front, back, left, right])
+    )
+    ok = command_certified(RECT, region, np.array(twist), dt)
+    margin = brute_force_margin(RECT, region, twist, dt)
+    if ok:  # sound: a certified motion never leaves the region at any sampled instant
+        assert margin >= -1e-9
+    # tight up to the arc bound of 4 sub-steps: a motion with visible room is certified
+    need = 0.5 * (RECT.radius * (twist[2] * dt / 4) ** 2 + np.hypot(*twist[:2]) * abs(twist[2]) * (dt / 4) ** 2)
+    if margin > need + 1e-9:
+        assert ok
+
+
+def test_zero_twist_and_a_motion_through_a_face():
+    region = Polytope(np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), np.array([0.4, 0.4, 0.2, 0.2]))
+    assert command_certified(RECT, region, np.zeros(3), 0.1)
+    assert command_certified(RECT, region, np.array([0.5, 0.0, 0.0]), 0.1)  # 5 cm of the 8.5 cm room
+    assert not command_certified(RECT, region, np.array([0.5, 0.0, 0.0]), 0.2)  # 10 cm: through the front
+    # a pure rotation swings the corners (at 0.35 m from the centre) through the 0.2 m side faces
+    assert not command_certified(RECT, region, np.array([0.0, 0.0, 1.0]), 0.5)
