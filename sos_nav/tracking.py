@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from agents.rollout import command_certified
 from envs.polyline import Polyline
 from envs.robots import densify
 from sos_safety import InputError, Polygon, Pose2D
@@ -258,7 +259,8 @@ def track(
             action, sol = agent.predict(obs, info)
             statuses[sol.status] = statuses.get(sol.status, 0) + 1
             solve_times.append(sol.solve_time)
-            uncertified += int(not sol.certified and np.any(np.asarray(action) != 0))
+            executed = np.clip(np.asarray(action, dtype=float), u.action_space.low, u.action_space.high)
+            uncertified += int(not command_certified(u.robot, info["free_region"], executed, dt))
             pose = info["pose"]
             ranges = np.asarray(obs[: len(angles)], dtype=float)
             hit = ranges < max_range - 1e-6
@@ -273,7 +275,7 @@ def track(
             rec["poses"].append(info["pose"].as_array())
             rec["commanded"].append(info["reference_world"].as_array())
             rec["mode"].append(mode)
-            rec["clearance"].append(info["clearance"])
+            rec["clearance"].append(info["clearance"])  # the smallest over the step's whole motion
             end = trajectory.end
             p = info["pose"]
             if t >= trajectory.t_end and (

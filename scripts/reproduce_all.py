@@ -1,0 +1,236 @@
+"""Regenerate every report that README.md and BENCHMARKS.md cite, into ``docs/results/``.
+
+    python scripts/reproduce_all.py                       # everything (make reproduce), hours on 2 cores
+    python scripts/reproduce_all.py --only forest,a1      # some parts
+    python scripts/reproduce_all.py --list                # the parts, their commands and typical wall times
+
+Each part is one command (a ``sos-nav`` subcommand or a script), run in a subprocess in the
+order below, writing its Markdown, CSV and figures under ``--out``. ``docs/results/README.md``
+is the index: every part with the exact command, when it last ran, its wall time and its
+files. A part that fails is reported and the others still run; the exit code is 1 then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Part:
+    name: str
+    what: str
+    argv: tuple[str, ...]  # "{out}" is replaced by the output folder; "sos-nav" by the CLI module
+    files: tuple[str, ...]  # produced under the output folder
+    typical_minutes: float
+
+
+PARTS: tuple[Part, ...] = (
+    Part(
+        "solver",
+        "Table I solver benchmark: ours against the paper's relaxation rebuilt per call",
+        ("scripts/bench_solver.py", "--scenarios", "300", "--output", "{out}/bench_solver.md"),
+        ("bench_solver.md",),
+        4,
+    ),
+    Part(
+        "moment",
+        "the moment path on its own: flat truncation, certified optimality, gaps (500 scenarios per shape)",
+        ("scripts/bench_moment_extraction.py", "--scenarios", "500", "--out", "{out}/moment_extraction.md"),
+        ("moment_extraction.md",),
+        8,
+    ),
+    Part(
+        "solver3d",
+        "the SE(3) solve",
+        ("scripts/bench_solver_3d.py", "--scenarios", "200", "--planar", "--output-dir", "{out}"),
+        ("bench_solver_3d.md",),
+        6,
+    ),
+    Part(
+        "lturn",
+        "Table I in the L-turn, every geometry",
+        ("sos-nav", "lturn", "--out", "{out}", "--name", "lturn", "--no-progress"),
+        ("lturn.md", "lturn.csv", "lturn.png"),
+        2,
+    ),
+    Part(
+        "forest",
+        "Tables II and III: 30 forests, every method",
+        ("sos-nav", "forest", "--runs", "30", "--workers", "2", "--out", "{out}", "--name", "forest", "--no-progress"),
+        ("forest.md", "forest.csv", "forest.png"),
+        50,
+    ),
+    Part(
+        "a1",
+        "the walking A1 through 20 rooms (seeds 0-19)",
+        ("sos-nav", "a1", "--runs", "20", "--workers", "2", "--out", "{out}", "--name", "indoor_a1", "--no-progress"),
+        ("indoor_a1.md", "indoor_a1.csv", "indoor_a1.png"),
+        15,
+    ),
+    Part(
+        "a1_coverage",
+        "how well the footprint covers the walking A1's links",
+        ("scripts/a1_footprint_coverage.py", "--out", "{out}"),
+        ("a1_footprint_coverage.md", "a1_footprint_coverage.csv"),
+        3,
+    ),
+    Part(
+        "a1_tracking",
+        "the trot controller's twist tracking",
+        ("scripts/a1_tracking.py", "--output-dir", "{out}/a1_tracking"),
+        ("a1_tracking/report.md",),
+        1,
+    ),
+    Part(
+        "a1_speed",
+        "the A1's real-time factor",
+        ("scripts/bench_a1.py", "--seconds", "10", "--repeats", "2", "--out", "{out}"),
+        ("bench_a1.md",),
+        2,
+    ),
+    Part(
+        "track_planned",
+        "tracking the collision-free forest reference",
+        (
+            "sos-nav", "track", "--trajectory", "examples/forest_seed3_planned.csv", "--world", "forest",
+            "--seed", "3", "--out", "{out}", "--name", "track_planned", "--no-progress",
+        ),  # fmt: skip
+        ("track_planned.md", "track_planned.csv", "track_planned.png"),
+        1,
+    ),
+    Part(
+        "track_straight",
+        "tracking a reference straight through the trees",
+        (
+            "sos-nav", "track", "--trajectory", "examples/forest_seed3_straight.csv", "--world", "forest",
+            "--seed", "3", "--out", "{out}", "--name", "track_straight", "--no-progress",
+        ),  # fmt: skip
+        ("track_straight.md", "track_straight.csv", "track_straight.png"),
+        1,
+    ),
+    Part(
+        "envs",
+        "free-region extraction and env step throughput",
+        ("scripts/bench_envs.py", "--scans", "500", "--steps", "3000", "--out", "{out}"),
+        ("bench_envs.md",),
+        3,
+    ),
+    Part(
+        "filter",
+        "the safety filter's cost against the bare controller",
+        ("scripts/bench_filter.py", "--steps", "3000", "--seeds", "3", "--out", "{out}"),
+        ("bench_filter.md",),
+        3,
+    ),
+    Part(
+        "ppo",
+        "PPO with and without the filter (both arms in parallel)",
+        (
+            "sos-nav", "train", "--algo", "ppo", "--timesteps", "200000", "--parallel", "--out", "{out}/rl",
+            "--no-progress",
+        ),  # fmt: skip
+        ("rl/ppo_forest/report.md",),
+        15,
+    ),
+)
+BY_NAME = {part.name: part for part in PARTS}
+
+
+def command_line(part: Part, out: str) -> list[str]:
+    """The argv that runs ``part`` from the repository root."""
+    argv = [a.replace("{out}", out) for a in part.argv]
+    if argv[0] == "sos-nav":
+        return [sys.executable, "-m", "sos_nav.cli", *argv[1:]]
+    return [sys.executable, *argv]
+
+
+def shown(part: Part, out: str) -> str:
+    """The command as a person types it."""
+    argv = [a.replace("{out}", out) for a in part.argv]
+    return " ".join(argv if argv[0] == "sos-nav" else ["python", *argv])
+
+
+def write_index(out: Path, log: dict) -> Path:
+    lines = [
+        "# Reports behind README.md and BENCHMARKS.md",
+        "",
+        "Regenerated by `make reproduce` (`python scripts/reproduce_all.py`); one part alone with",
+        "`python scripts/reproduce_all.py --only NAME`. Each row is the last run of that part.",
+        "",
+        "| part | what | command | ran | wall time | files |",
+        "|---|---|---|---|---|---|",
+    ]
+    for part in PARTS:
+        entry = log.get(part.name)
+        if entry is None:
+            ran, wall = "not yet", "-"
+        else:
+            ran = entry["date"] + ("" if entry["ok"] else " (FAILED)")
+            wall = f"{entry['wall_s'] / 60:.1f} min"
+        files = ", ".join(f"[{f}]({f})" for f in part.files)
+        lines.append(f"| {part.name} | {part.what} | `{shown(part, 'docs/results')}` | {ran} | {wall} | {files} |")
+    machines = sorted({entry["machine"] for entry in log.values()})
+    lines += ["", "Machines: " + "; ".join(machines) if machines else "", ""]
+    path = out / "README.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="docs/results", help="report folder (default: docs/results)")
+    parser.add_argument("--only", default=None, help="comma-separated part names (default: all)")
+    parser.add_argument("--skip", default="", help="comma-separated part names to leave out")
+    parser.add_argument("--list", action="store_true", help="list the parts and exit")
+    args = parser.parse_args(argv)
+    if args.list:
+        for part in PARTS:
+            print(f"{part.name:15s} ~{part.typical_minutes:>4g} min  {shown(part, args.out)}")
+        print(f"{'all':15s} ~{sum(p.typical_minutes for p in PARTS):>4g} min")
+        return 0
+    names = [n.strip() for n in (args.only.split(",") if args.only else BY_NAME) if n.strip()]
+    names = [n for n in names if n not in {s.strip() for s in args.skip.split(",")}]
+    unknown = [n for n in names if n not in BY_NAME]
+    if unknown:
+        parser.error(f"unknown part(s) {unknown}; choose from {', '.join(BY_NAME)}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "reproduce.json"
+    log = json.loads(log_path.read_text()) if log_path.exists() else {}
+    failed = []
+    for k, name in enumerate(names, 1):
+        part = BY_NAME[name]
+        print(f"[{k}/{len(names)}] {name}: {shown(part, args.out)}", flush=True)
+        t0 = time.perf_counter()
+        rc = subprocess.run(command_line(part, args.out), cwd=ROOT).returncode
+        wall = time.perf_counter() - t0
+        ok = rc == 0 and all((out / f).exists() for f in part.files)
+        if not ok:
+            failed.append(name)
+        log[name] = {"date": time.strftime("%Y-%m-%d %H:%M"), "wall_s": round(wall, 1), "ok": ok, "machine": machine()}
+        log_path.write_text(json.dumps(log, indent=1, sort_keys=True) + "\n")
+        write_index(out, log)
+        print(f"[{k}/{len(names)}] {name}: {'done' if ok else 'FAILED'} in {wall / 60:.1f} min", flush=True)
+    print(f"index: {write_index(out, log)}")
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
