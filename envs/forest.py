@@ -30,8 +30,12 @@ class ForestEnv(PlanarNavEnv):
     towards that reference (:mod:`envs.free_region`).
 
     The robot is a kinematic planar body: the action, a body twist, is held for one control
-    period and integrated exactly on SE(2). Its PyBullet geometry is a prism over its footprint;
-    collisions are PyBullet closest-point distances <= 0, counted once per contact onset.
+    period and integrated exactly on SE(2). Its PyBullet geometry is a prism over its footprint.
+    Contact is judged on the whole motion of each step, not only where it ends: PyBullet
+    closest-point distances along the constant-twist motion by conservative advancement
+    (:meth:`envs.base.PlanarNavEnv._judge_contact`), so that any penetration deeper than
+    :data:`envs.base.CONTACT_TOLERANCE` (1 mm) at any instant is found, at any control rate;
+    collisions are counted once per contact onset.
 
     ## Action Space
     ``Box(3)``, the body twist ``(v_x, v_y, omega_z)`` in m/s, m/s, rad/s, bounded by
@@ -63,8 +67,12 @@ class ForestEnv(PlanarNavEnv):
     ``pose`` (world ``Pose2D``), ``reference`` (local reference in the body frame, ``Pose2D``),
     ``reference_world``, ``goal``, ``free_region`` (``sos_safety.Polytope`` in the body frame,
     pulled in by the margin), ``free_region_status`` (``"ok"``, ``"last_valid"`` or ``"invalid"``),
-    ``local_path`` (world polyline), ``collision`` (contact onset this step), ``collisions``
-    (count so far), ``clearance`` (m to the nearest obstacle, negative in contact), ``progress``,
+    ``local_path`` (world polyline), ``collision`` (contact onset during this step's motion),
+    ``collisions`` (count so far), ``clearance`` (m, the smallest distance to any obstacle over the
+    step's motion, negative in contact), ``penetration`` (m, the deepest penetration during the
+    step, 0 without contact), ``footprint_collision``, ``footprint_collisions`` and
+    ``footprint_clearance`` (the same for the footprint prism the controllers certify: here the
+    body itself; the A1 has legs outside it), ``progress``,
     ``distance_to_goal``, ``reward_terms``, ``timings`` (seconds: lidar, planning, free_region,
     collision), ``is_success``, ``replanned``, ``stalled``, ``planner_reference`` (the local
     planner's reference, world frame). ``reset()`` returns the same keys.
@@ -79,7 +87,7 @@ class ForestEnv(PlanarNavEnv):
     | argument | default | meaning |
     |---|---|---|
     | ``robot`` | ``"rectangle"`` | a name from ``envs.robots.ROBOT_NAMES`` or any ``sos_safety.Shape`` |
-    | ``control_rate`` | 50 | control steps per second (``control_dt = 1 / control_rate``) |
+    | ``control_rate`` | 50 | control steps per second (``control_dt = 1 / control_rate``), >= 1 Hz |
     | ``v_max``, ``omega_max`` | 0.5, 1.0 | action bounds, m/s and rad/s |
     | ``lidar_beams``, ``lidar_fov`` | 360, 2 pi | number of beams, field of view (rad) |
     | ``lidar_range``, ``lidar_noise`` | 5, 0 | range (m), std of Gaussian range noise (m) |
