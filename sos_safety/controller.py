@@ -9,9 +9,33 @@ Problem (paper eq. add_safety_condition_qm), in the body frame at time t:
 with ``e_p = p(u) - p_r`` and ``e_R = vec R(u) - vec R_r``. Methods (``ControllerConfig.method``):
 
 * ``"branch"``: the exact decomposition over ``w in {-1, 0, 1}`` (:mod:`sos_safety.branches`);
-* ``"moment"``: the paper's moment relaxation (eq. mom_relx) with flat-truncation extraction and
-  the paper's fallback (:mod:`sos_safety.moment_relaxation`);
+* ``"moment"``: the paper's moment relaxation (eq. mom_relx, :mod:`sos_safety.moment_relaxation`),
+  the command read off its own moments as below;
 * ``"auto"`` (default): the fastest exact one, ``"branch"``.
+
+How ``"moment"`` turns the optimal moments ``y*`` into a command (``Solution.extras["extraction"]``):
+
+* ``localize_branches=True``: for each branch ``w_b in {0, 1, -1}`` with mass
+  ``L_y(ell_b) > moment_relaxation.BRANCH_MASS_TOL``, the localized moment matrix
+  ``M_b = L_y(ell_b [u]_d [u]_d^T) / L_y(ell_b)`` (``d = l - 1``) gets the flat-truncation test
+  (``rank M_b`` against the rank of its order ``d - 1`` block, ``rank_tol``), and its first row
+  gives the atom ``(w_b, v_hat_b)``, the branch's conditional mean. Flat of rank one
+  (``"localized_atom"``): the branch's measure is the point mass there. Not flat
+  (``"localized_mean"``): the conditional mean is still a candidate, because the localized
+  certificates are affine in the branch's first moments (they hold at the mean) and ``J`` is
+  convex in ``v_hat`` on a branch (Jensen: ``J(w_b, v_hat_b) <= L_y(ell_b J) / L_y(ell_b)``, so
+  the best mean never costs more than the bound); it is only a candidate, judged by the bound.
+  Each candidate is projected onto the relaxation's own certificates for its ``w``
+  (:meth:`MomentProgram.point_constraints`, the exact 2-D QP) and the cheapest one is returned.
+* ``localize_branches=False`` (the paper as written): the global flat-truncation test on
+  ``M_l[y*]`` and ``M_{l-1}[y*]``; rank one (``"global_atom"``): ``u* = L_y(u)`` rounded onto
+  ``G`` and projected as above; otherwise (``"paper_fallback"``) ``u*`` is normalized into ``G``
+  and ``v_hat`` scaled to the largest fraction the certificates allow (then ``w = 0``).
+
+The status is ``"optimal"`` only when the returned command's cost meets the relaxation's lower
+bound, ``J(u) - J_{k,l} <= optimality_tolerance(J_{k,l})`` (a certificate of global optimality:
+the command is feasible and ``J_{k,l} <= J_k``), whatever the extraction; otherwise
+``"fallback"``. A failed relaxation (or no certified candidate) gives ``"stopped"``.
 
 A 3D robot (:class:`~sos_safety.Box`, :class:`~sos_safety.Polyhedron`,
 :class:`~sos_safety.Ellipsoid`, :class:`~sos_safety.SemialgebraicSet3D`) selects the SE(3) problem
@@ -40,7 +64,8 @@ from .geometry import Polytope, Pose2D, Shape
 from .geometry3d import Pose3D
 from .kinematics import SCREW_W_VALUES, screw_pose, screw_to_twist
 from .kinematics3d import screw_pose3, screw_to_twist3
-from .moment_relaxation import MomentProgram, lowest_order
+from .moment_relaxation import MomentProgram, MomentSolution, lowest_order
+from .program import ACCEPTED_STATUSES
 from .qp2d import solve_qp2
 
 logger = logging.getLogger(__name__)
@@ -49,6 +74,21 @@ METHODS = ("auto", "branch", "moment")
 MOTIONS = ("spatial", "planar")
 #: Statuses of :class:`Solution`.
 STATUSES = ("optimal", "fallback", "stopped", "unsafe_start")
+
+#: ``method="moment"`` reports ``"optimal"`` only when the cost of the returned command meets the
+#: relaxation bound, ``J(u) - J_{k,l} <= OPTIMALITY_TOL_ABS + OPTIMALITY_TOL_REL * |J_{k,l}|``.
+#: Why 1e-6: Clarabel stops at gap and feasibility tolerances of 1e-8, and on the benchmark
+#: scenarios (costs 0.01-10) its bound is off the exact optimum (the branch path) by up to
+#: ~2.5e-7 relative, in either direction; projecting the iterate onto its active faces (moves of
+#: ~1e-8 to 1e-6 in ``v_hat``) changes ``J`` by less. A tolerance a few times the bound's own
+#: error keeps true optima "optimal" without calling a visibly worse command optimal.
+OPTIMALITY_TOL_ABS = 1e-6
+OPTIMALITY_TOL_REL = 1e-6
+
+
+def optimality_tolerance(bound: float) -> float:
+    """How far above the relaxation bound a command's cost may be and still be ``"optimal"``."""
+    return OPTIMALITY_TOL_ABS + OPTIMALITY_TOL_REL * abs(bound)
 
 
 def _psd_matrix(name: str, value: object, sizes: tuple[int, ...]) -> np.ndarray:
@@ -89,18 +129,25 @@ class ControllerConfig:
             ``w in {-1, 0, 1}``, plus ``ell_b``-localizing matrices. These constraints are valid
             on ``G``, so the relaxation stays a relaxation, and they make it exact: the
             per-branch conditional means are feasible and, ``J`` being convex in ``v_hat`` on each
-            branch, no mixture beats the best of them. With ``False`` only the average over
+            branch, no mixture beats the best of them. The command is then read per branch from
+            the localized moment matrix ``L_y(ell_b [u] [u]^T) / L_y(ell_b)`` (flat-truncation
+            test, atom from its first moments; see the module docstring) and is ``"optimal"``
+            when its cost meets the bound (all 2500 solves of
+            ``scripts/bench_moment_extraction.py``). With ``False`` only the average over
             branches is certified (the paper's eq. mom_relx as written), which is loose when the
-            optimum mixes branches; those solves end in the paper's fallback. In 3D the face
-            certificates are multiplied by ``z z^T``, ``z = (1, omega_hat)`` (tighter), or
-            imposed alone with ``False`` (a smaller program, optimality certified less often).
+            optimum mixes branches: the global moment matrix is then not of rank one and the
+            paper's fallback gives a certified ``"fallback"`` command (20-25 % of the benchmark
+            solves). In 3D the face certificates are multiplied by ``z z^T``,
+            ``z = (1, omega_hat)`` (tighter), or imposed alone with ``False`` (a smaller
+            program, optimality certified less often).
         margin: clearance in metres demanded from every face, on top of containment.
         certify_sweep: certify the whole motion from t to t + dt, not only the pose at t + dt
             (the paper's check). Each robot point moves on a circular arc; the certificate adds
             the arc bound of :func:`sos_safety.certify.sweep_margin` at ``sweep_substeps`` poses.
             Off by default so that the default solves the paper's problem exactly.
         sweep_substeps: number of poses along the step at which containment is imposed.
-        rank_tol: relative eigenvalue threshold of the numerical rank (flat truncation).
+        rank_tol: relative eigenvalue threshold of the numerical rank (flat truncation of the
+            global and of the localized moment matrices).
         motion: 3D robots only: ``"spatial"`` (any twist in R^6) or ``"planar"`` (``omega_hat``
             along z and ``v_z = 0``: a ground robot with a 3D body in a 3D free polyhedron).
     """
@@ -186,16 +233,28 @@ class Solution:
         pose: pose reached after ``dt``, in the body frame at time t (Pose2D or Pose3D).
         cost: ``J`` at the returned command.
         certified: the independent geometric check passed (:func:`sos_safety.certify`).
-        status: ``"optimal"`` (global optimum of the certified problem), ``"fallback"`` (the
-            paper's normalize-and-scale recovery), ``"stopped"`` (zero twist, the robot is in
-            the region now) or ``"unsafe_start"`` (the robot is not in the region now: zero
-            twist, ``certified`` False).
+        status: ``"optimal"`` (global optimum of the certified problem: exact per branch for
+            ``"branch"``; for ``"moment"`` the cost meets the relaxation bound within
+            :func:`optimality_tolerance`), ``"fallback"`` (``"moment"`` only: a certified command
+            whose cost does not meet the bound, e.g. the paper's normalize-and-scale recovery),
+            ``"stopped"`` (zero twist, the robot is in the region now; also any solver failure)
+            or ``"unsafe_start"`` (the robot is not in the region now: zero twist, ``certified``
+            False).
         solve_time: wall time of :meth:`~SafeTwistController.solve`, seconds.
         w, v_hat: the screw axis ``u = (w, v_hat)``; in 3D ``w`` is ``omega_hat`` (3,), zero or
             unit, and ``v_hat`` has three entries.
         margin: certification margin in metres (distance to the nearest face).
         method: the method that produced the command.
-        extras: method-specific diagnostics (branch costs, relaxation bound, ranks...).
+        extras: method-specific diagnostics. ``"branch"``: ``branch_costs``. Planar
+            ``"moment"``: ``relaxation_bound`` (``J_{k,l}``), ``optimality_gap`` (``cost -
+            relaxation_bound``), ``optimality_tol``, ``extraction`` (``"localized_atom"``,
+            ``"localized_mean"``, ``"global_atom"``, ``"paper_fallback"`` or ``"none"``),
+            ``flat`` (localized: ``{w_b: bool}`` per branch with mass; otherwise the global
+            test), ``flat_global``, ``rank`` and ``rank_lower`` of ``M_l``/``M_{l-1}``,
+            ``branches`` (localized: mass, ranks, ``w_read``, ``polish_distance`` and cost per
+            branch), ``polish_distance`` (how far the command's ``v_hat`` is from the moments'),
+            ``fallback_scale``, and Clarabel's ``solver_status``, ``solver_time``,
+            ``iterations``.
     """
 
     twist: np.ndarray
@@ -345,49 +404,109 @@ class SafeTwistController:
             return 0, np.zeros(2), "stopped", extras
         return best.w, best.v_hat, "optimal", extras
 
-    def _solve_moment(self, reference, region):
-        m = region.n_faces
-        prog = self._moment_programs.get(m)
+    def _moment_program(self, n_faces: int) -> MomentProgram:
+        prog = self._moment_programs.get(n_faces)
         if prog is None:
-            prog = self._moment_programs[m] = MomentProgram(self.robot, self.config, m, self.config.moment_order)
+            prog = self._moment_programs[n_faces] = MomentProgram(
+                self.robot, self.config, n_faces, self.config.moment_order
+            )
+        return prog
+
+    def _solve_moment(self, reference, region):
+        """The command from the relaxation's moments (see the module docstring)."""
+        prog = self._moment_program(region.n_faces)
         sol = prog.solve(reference, region)
         extras = {
             "relaxation_bound": sol.bound,
             "rank": sol.rank,
             "rank_lower": sol.rank_lower,
+            "flat_global": sol.flat,
             "solver_status": sol.status,
             "solver_time": sol.solver_time,
             "iterations": sol.iterations,
+            "extraction": "none",
         }
-        if sol.status not in ("Solved", "AlmostSolved"):
-            return self._recover(np.zeros(3), False, region, extras)
-        if sol.atoms:
-            return self._best_atom(sol.atoms, reference, region, extras)
-        return self._recover(sol.u, sol.flat_rank_one, region, extras)
-
-    def _best_atom(self, atoms, reference, region, extras):
-        """Localized relaxation: each branch's conditional mean is a candidate; after polishing
-        into the certificates the best one is the optimum."""
-        cons = self.branches.constraints(region)
-        best = None
-        for w, v, _mass in atoms:
-            v_fixed, moved = self._polish(cons[w], v)
-            if v_fixed is None:
-                continue
-            cost = self.cost(w, v_fixed, reference)
-            if best is None or cost < best[0]:
-                best = (cost, w, v_fixed, moved)
-        if best is None:
+        if sol.status not in ACCEPTED_STATUSES or not math.isfinite(sol.bound):
+            return 0, np.zeros(2), "stopped", extras  # no moments to read: an internal solver failure
+        cons = prog.point_constraints(region)
+        if prog.localized:
+            found = self._extract_localized(sol, cons, reference, extras)
+        else:
+            extras["flat"] = sol.flat
+            found = self._extract_global(sol, cons, extras)
+        if found is None:
             return 0, np.zeros(2), "stopped", extras
-        extras["polish_distance"] = best[3]
-        return best[1], best[2], "optimal" if best[3] <= 1e-6 else "fallback", extras
+        w, v, extras["extraction"] = found
+        cost = self.cost(w, v, reference)
+        tol = optimality_tolerance(sol.bound)
+        extras["optimality_gap"] = cost - sol.bound
+        extras["optimality_tol"] = tol
+        # The command is feasible for the certified problem and J_{k,l} <= J_k, so meeting the
+        # bound certifies global optimality; nothing else does.
+        return w, v, "optimal" if cost - sol.bound <= tol else "fallback", extras
 
-    def _polish(self, constraints, v):
-        """Euclidean projection of ``v`` onto the certified set of its branch (a 2-D QP solved
-        exactly); interior-point iterates sit ~1e-8 off their active faces."""
+    def _extract_localized(self, sol: MomentSolution, cons, reference, extras: dict):
+        """Per branch: the atom of the localized moment matrix (its conditional mean; the point
+        mass itself when the matrix is flat of rank one), projected into the relaxation's
+        certificates for that ``w``. The cheapest candidate wins."""
+        extras["flat"] = {b.w: b.flat for b in sol.branches}
+        extras["branches"] = info = {}
+        best = None
+        for b in sol.branches:
+            v, moved = self._project(cons[b.w], b.v_hat)
+            info[b.w] = {
+                "mass": b.mass,
+                "rank": b.rank,
+                "rank_lower": b.rank_lower,
+                "flat": b.flat,
+                "w_read": b.w_read,
+                "polish_distance": moved,
+            }
+            if v is None:
+                continue
+            info[b.w]["cost"] = cost = self.cost(b.w, v, reference)
+            if best is None or cost < best[0]:
+                best = (cost, b, v, moved)
+        if best is None:
+            return None
+        _, b, v, extras["polish_distance"] = best
+        return b.w, v, "localized_atom" if b.flat_rank_one else "localized_mean"
+
+    def _extract_global(self, sol: MomentSolution, cons, extras: dict):
+        """Paper Theorem 1 and its fallback on the global moment matrix.
+
+        Flat of rank one: ``u* = L_y(u)`` is the minimizer; it is rounded onto ``G`` (a no-op
+        up to solver accuracy) and projected into the relaxation's certificates. Otherwise the
+        paper's fallback: normalize ``u*`` into ``G`` and scale ``v_hat`` to the largest
+        fraction the certificates allow (linear in the scale for fixed ``w``); if even that fails
+        with the rounded ``w``, try ``w = 0``.
+        """
+        u = np.where(np.isfinite(sol.u), sol.u, 0.0)
+        w = int(SCREW_W_VALUES[int(np.argmin([abs(u[0] - c) for c in SCREW_W_VALUES]))])
+        v = self._into_disk(u[1:])
+        if sol.flat_rank_one:
+            v_fixed, _ = self._project(cons[w], v)
+            if v_fixed is not None:
+                extras["polish_distance"] = float(np.hypot(*(v_fixed - u[1:])))
+                return w, v_fixed, "global_atom"
+        for w_try in (w, 0) if w != 0 else (0,):
+            G, h = cons[w_try]
+            s = ScrewBranches.max_scale(G, h - FEASIBILITY_SHRINK, v)
+            if s is None:
+                continue
+            extras["fallback_scale"] = s
+            extras["polish_distance"] = float(np.hypot(*(s * v - u[1:])))
+            return w_try, s * v, "paper_fallback"
+        return None
+
+    def _project(self, constraints, v):
+        """Euclidean projection of ``v`` onto ``{G v <= h, |v| <= v_limit}`` (the relaxation's
+        certificates for one ``w``, :meth:`MomentProgram.point_constraints`), by the exact 2-D QP.
+        Interior-point iterates sit ~1e-8 off their active faces; the faces are tightened by
+        ``FEASIBILITY_SHRINK`` so that a projected command is strictly inside."""
         G, h = constraints
         v = np.where(np.isfinite(v), v, 0.0).astype(float)
-        p, _ = solve_qp2(np.eye(2), -v, G, h, self.config.v_limit, 0.4 * FEASIBILITY_SHRINK)
+        p, _ = solve_qp2(np.eye(2), -v, G, h - FEASIBILITY_SHRINK, self.config.v_limit, 0.4 * FEASIBILITY_SHRINK)
         if p is None:
             return None, np.inf
         return p, float(np.hypot(*(p - v)))
@@ -396,31 +515,6 @@ class SafeTwistController:
         v = np.where(np.isfinite(v), v, 0.0).astype(float)
         n = float(np.hypot(*v))
         return v * (self.config.v_limit / n) if n > self.config.v_limit else v
-
-    def _recover(self, u: np.ndarray, exact: bool, region: Polytope, extras: dict):
-        """Turn the moment solution into a certified command.
-
-        Rank one with flat truncation: ``u*`` is the minimizer; it is rounded onto ``G`` and
-        polished into the certificates (a move of at most 1e-6 keeps it ``"optimal"``).
-        Otherwise the paper's fallback: normalize ``u*`` into ``G`` and scale ``v_hat`` to the
-        largest certified fraction; if even that fails with the rounded ``w``, try ``w = 0``.
-        """
-        u = np.where(np.isfinite(u), u, 0.0)
-        w = int(SCREW_W_VALUES[int(np.argmin([abs(u[0] - c) for c in SCREW_W_VALUES]))])
-        v = self._into_disk(u[1:])
-        cons = self.branches.constraints(region)
-        if exact:
-            v_fixed, moved = self._polish(cons[w], v)
-            if v_fixed is not None and moved <= 1e-6:
-                extras["polish_distance"] = moved
-                return w, v_fixed, "optimal", extras
-        for w_try in (w, 0) if w != 0 else (0,):
-            s = self.branches.max_scale(*cons[w_try], v)
-            if s is None:
-                continue
-            extras["fallback_scale"] = s
-            return w_try, s * v, "fallback", extras
-        return 0, np.zeros(2), "stopped", extras
 
     def _make(self, w, v, reference, cert: Certificate, status, t0, extras) -> Solution:
         v = np.asarray(v, dtype=float)
