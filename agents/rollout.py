@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -10,25 +11,38 @@ from envs.metrics import EpisodeRecorder, episode_metrics
 from sos_safety import Polytope, Shape, certify
 from sos_safety.certify import certify_twist
 
-#: Poses along the step at which :func:`command_certified` checks the swept motion.
-SWEEP_SUBSTEPS = 4
+#: The independent check's own looseness, m: it certifies poses along the step spaced so that the
+#: arc bound between them (:func:`sos_safety.certify.sweep_margin`) is at most this.
+CHECK_RESOLUTION = 1e-6
+#: A command that leaves the free region by more than this (m) is counted apart: it is not the
+#: micrometre arc of a command whose end pose sits on a face.
+VISIBLE_EXCURSION = 1e-3
+
+
+def command_margin(robot: Shape, region: Polytope, twist: np.ndarray, dt: float) -> float:
+    """The independent geometric check of one executed command, the same for every method.
+
+    The smallest distance (m) by which ``robot`` stays inside ``region`` (body frame at the start
+    of the step) while the body ``twist`` is held for ``dt``: at the start pose and over the
+    whole swept motion (:func:`sos_safety.certify.certify_twist` at enough poses that the arc
+    bound between them is at most :data:`CHECK_RESOLUTION`). Negative: the motion leaves the
+    region by at least that much, up to :data:`CHECK_RESOLUTION`. Shares no code with any
+    controller's own claim. The zero twist does not move the robot: its margin is the start's.
+    """
+    twist = np.asarray(twist, dtype=float)
+    start = certify(robot, region).margin
+    if not np.any(twist):
+        return float(start)
+    wz = abs(float(twist[2]))
+    curvature = robot.radius * wz * wz + float(np.hypot(twist[0], twist[1])) * wz
+    substeps = 1 if curvature == 0.0 else math.ceil(dt / math.sqrt(2.0 * CHECK_RESOLUTION / curvature))
+    return float(min(start, certify_twist(robot, region, twist, dt, max(1, substeps)).margin))
 
 
 def command_certified(robot: Shape, region: Polytope, twist: np.ndarray, dt: float) -> bool:
-    """The independent geometric check of one executed command, the same for every method.
-
-    ``True`` when holding the body ``twist`` for ``dt`` keeps ``robot`` inside ``region`` (body
-    frame at the start of the step) over the whole motion: the start pose and the swept motion
-    (:func:`sos_safety.certify.certify_twist` with :data:`SWEEP_SUBSTEPS` poses and the arc
-    bound between them). The zero twist does not move the robot, so it never leaves the region.
-    Shares no code with any controller's own claim.
-    """
+    """:func:`command_margin` ``>= 0``; the zero twist always passes (it cannot leave)."""
     twist = np.asarray(twist, dtype=float)
-    if not np.any(twist):
-        return True
-    if not certify(robot, region).contained:
-        return False
-    return bool(certify_twist(robot, region, twist, dt, SWEEP_SUBSTEPS).contained)
+    return not np.any(twist) or command_margin(robot, region, twist, dt) >= 0.0
 
 
 @dataclass
@@ -36,7 +50,9 @@ class Episode:
     """A finished run: its metrics, the driven poses ``(T, 3)`` and a few counters.
 
     ``uncertified_commands`` counts the moving commands that the independent check
-    (:func:`command_certified`) finds leaving the step's free region, whatever the agent;
+    (:func:`command_margin`) finds leaving the step's free region, whatever the agent;
+    ``visible_excursions`` those that leave it by more than :data:`VISIBLE_EXCURSION`;
+    ``deepest_excursion`` is the largest amount by which any command left it (m, 0 if none);
     ``false_claims`` the commands an agent reported as certified that fail it (a bug if ever
     nonzero).
     """
@@ -47,6 +63,8 @@ class Episode:
     uncertified_commands: int = 0
     steps: int = 0
     false_claims: int = 0
+    visible_excursions: int = 0
+    deepest_excursion: float = 0.0
 
 
 def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -> Episode:
@@ -67,13 +85,20 @@ def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -
     record = EpisodeRecorder(u.control_dt)
     record.add(info)
     statuses: dict[str, int] = {}
-    uncertified = false_claims = 0
+    uncertified = false_claims = visible = 0
+    deepest = 0.0
     steps = 0
     while max_steps is None or steps < max_steps:
         action, solution = agent.predict(obs, info)
         executed = np.clip(np.asarray(action, dtype=float), low, high)
-        ok = command_certified(u.robot, info["free_region"], executed, u.control_dt)
-        uncertified += int(not ok)
+        if np.any(executed):
+            margin = command_margin(u.robot, info["free_region"], executed, u.control_dt)
+            ok = margin >= 0.0
+            uncertified += int(not ok)
+            visible += int(margin < -VISIBLE_EXCURSION)
+            deepest = max(deepest, -margin)
+        else:
+            ok = True
         solve_time, map_time = None, "env"
         if solution is not None:
             map_time = getattr(solution, "map_time", "env")
@@ -85,4 +110,6 @@ def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -
         record.add(info, solve_time, map_time)
         if terminated or truncated:
             break
-    return Episode(episode_metrics(record), np.asarray(record.poses), statuses, uncertified, steps, false_claims)
+    return Episode(
+        episode_metrics(record), np.asarray(record.poses), statuses, uncertified, steps, false_claims, visible, deepest
+    )

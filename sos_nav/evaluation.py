@@ -135,6 +135,8 @@ class RunResult:
     goal: np.ndarray
     reference_path: np.ndarray
     false_claims: int = 0  # commands the agent called certified that fail the independent check
+    visible_excursions: int = 0  # commands leaving the free region by more than 1 mm
+    deepest_excursion: float = 0.0  # m, the most any command left it by
 
     def per_seed(self) -> dict:
         """The numbers two runs of the same job must agree on (used to compare backends)."""
@@ -171,6 +173,8 @@ def run_job(job: Job) -> RunResult:
             goal=world.goal.as_array(),
             reference_path=np.asarray(world.path),
             false_claims=episode.false_claims,
+            visible_excursions=episode.visible_excursions,
+            deepest_excursion=episode.deepest_excursion,
         )
     finally:
         env.close()

@@ -74,6 +74,8 @@ def run_rows(results: Sequence[RunResult]) -> list[dict]:
                 "map_processing_avg_ms": round(m["map_processing_ms"]["avg"], 3),
                 "min_clearance_m": round(m["min_clearance"], 4),
                 "uncertified_commands": r.uncertified,
+                "commands_leaving_over_1mm": r.visible_excursions,
+                "deepest_excursion_m": round(r.deepest_excursion, 5),
                 "false_certified_claims": r.false_claims,
                 "max_penetration_m": round(m.get("max_penetration", 0.0), 4),
                 "statuses": json.dumps(r.statuses, sort_keys=True),
@@ -112,6 +114,8 @@ def summarize(results: Sequence[RunResult]) -> dict:
         "falls": int(sum(x["falls"] for x in m)),
         "uncertified": int(sum(r.uncertified for r in results)),
         "false_claims": int(sum(r.false_claims for r in results)),
+        "visible_excursions": int(sum(r.visible_excursions for r in results)),
+        "deepest_excursion": float(max(r.deepest_excursion for r in results)),
         "commands": int(sum(x["steps"] for x in m)),
         "min_clearance": float(min(x["min_clearance"] for x in m)),
         "max_penetration": float(max(x.get("max_penetration", 0.0) for x in m)),
@@ -182,6 +186,8 @@ def forest_tables(results: Sequence[RunResult]) -> str:
             lambda s: f"{s['uncertified']:,} of {s['commands']:,}",
             lambda p: "-",
         ),
+        row("... of those, by more than 1 mm", lambda s: f"{s['visible_excursions']:,}", lambda p: "-"),
+        row("... deepest excursion (m)", lambda s: _f(s["deepest_excursion"], 4), lambda p: "-"),
         row("min clearance over all runs (m)", lambda s: _f(s["min_clearance"]), lambda p: "-"),
     ]
     return "\n".join(
@@ -221,7 +227,8 @@ def lturn_table(results: Sequence[RunResult]) -> str:
                 "paper min / max / avg (ms)": _triple(p, 2) if p else "-",
                 "tracking error (m)": _f(s["tracking_error"][2]),
                 "eta": _f(s["eta"]),
-                "uncertified commands": s["uncertified"],
+                "commands leaving the free region": s["uncertified"],
+                "deepest excursion (m)": _f(s["deepest_excursion"], 4),
             }
         )
     return markdown_table(rows)
@@ -247,7 +254,8 @@ def indoor_table(results: Sequence[RunResult]) -> str:
                 "optimization avg (ms)": _f(s["optimization_ms"][2], 2),
                 "paper optimization (ms)": _f(paper.INDOOR_A1["optimization_ms"], 1) if is_ours else "-",
                 "eta": _f(s["eta"]),
-                "uncertified commands": s["uncertified"],
+                "commands leaving the free region": s["uncertified"],
+                "deepest excursion (m)": _f(s["deepest_excursion"], 4),
             }
         )
     return markdown_table(rows)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.rollout import command_certified
+from agents.rollout import CHECK_RESOLUTION, command_certified, command_margin
 from sos_safety import Polygon, Polytope, se2_exp
 
 RECT = Polygon.rectangle(length=0.63, width=0.3)
@@ -33,13 +34,11 @@ def test_command_check_is_sound_and_tight_against_a_dense_sweep(half, twist, dt)
         np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), np.array([front, back, left, right])
     )
     ok = command_certified(RECT, region, np.array(twist), dt)
-    margin = brute_force_margin(RECT, region, twist, dt)
-    if ok:  # sound: a certified motion never leaves the region at any sampled instant
-        assert margin >= -1e-9
-    # tight up to the arc bound of 4 sub-steps: a motion with visible room is certified
-    need = 0.5 * (RECT.radius * (twist[2] * dt / 4) ** 2 + np.hypot(*twist[:2]) * abs(twist[2]) * (dt / 4) ** 2)
-    if margin > need + 1e-9:
-        assert ok
+    truth = brute_force_margin(RECT, region, twist, dt)
+    margin = command_margin(RECT, region, np.array(twist), dt)
+    # sound (never above the truth) and tight to its stated resolution
+    assert truth - CHECK_RESOLUTION - 1e-9 <= margin <= truth + 1e-9
+    assert ok == (margin >= 0.0 or not any(twist))
 
 
 def test_zero_twist_and_a_motion_through_a_face():
@@ -49,3 +48,5 @@ def test_zero_twist_and_a_motion_through_a_face():
     assert not command_certified(RECT, region, np.array([0.5, 0.0, 0.0]), 0.2)  # 10 cm: through the front
     # a pure rotation swings the corners (at 0.35 m from the centre) through the 0.2 m side faces
     assert not command_certified(RECT, region, np.array([0.0, 0.0, 1.0]), 0.5)
+    # the forward step that leaves the region leaves it by exactly 0.1 - 0.085 m
+    assert command_margin(RECT, region, np.array([0.5, 0.0, 0.0]), 0.2) == pytest.approx(-0.015)
