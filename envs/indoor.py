@@ -9,11 +9,12 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from sos_safety import ConfigError, Pose2D, Shape, se2_exp
+from sos_safety import ConfigError, Polygon, Pose2D, Shape, se2_exp, se2_log
 from sos_safety.geometry import wrap_angle
 
 from .a1 import A1Robot, A1State, TwistTrackingController
-from .base import PlanarNavEnv
+from .a1.body import BodyGeometry, link_names, reach_bound
+from .base import ContactCheck, PlanarNavEnv
 from .options import check_number
 from .scene import ROBOT_GROUP
 from .worlds import World, indoor_world
@@ -24,6 +25,19 @@ logger = logging.getLogger(__name__)
 STAND_UP_TIMEOUT = 3.0
 #: Simulated seconds of standing still after the stand-up, before the first step.
 SETTLE_TIME = 0.3
+#: The default footprint ``robot="a1"``, as ``(front, rear, half_width)``, m, on the trunk's planar
+#: frame: the rectangle ``[-rear, front] x [-half_width, half_width]``. It covers every point of
+#: every A1 link, measured at every physics step of walks at constant commands over the whole
+#: action box, of commands switched at random and of the SOS tracker's room crossings, with at
+#: least 1.5 cm to spare (``scripts/a1_footprint_coverage.py``, docs/results/a1_footprint_coverage.md).
+#: The rear knees set the rear side, the toes of steps at full lateral speed the width.
+A1_FOOTPRINT_EXTENTS = (0.35, 0.41, 0.31)
+
+
+def a1_footprint() -> Polygon:
+    """The footprint polygon of :data:`A1_FOOTPRINT_EXTENTS` (counter-clockwise)."""
+    front, rear, half_width = A1_FOOTPRINT_EXTENTS
+    return Polygon([[front, half_width], [-rear, half_width], [-rear, -half_width], [front, -half_width]])
 
 
 class IndoorA1Env(PlanarNavEnv):
@@ -40,11 +54,44 @@ class IndoorA1Env(PlanarNavEnv):
     control_rate`` physics steps per action. After ``reset`` nothing but joint torques moves
     the robot: no force, velocity or pose is applied to its base.
 
-    The robot geometry that the safety controller, the free region and the collision check use
-    is the ``robot`` footprint (the 0.63 m x 0.3 m rectangle by default, which covers the A1's
-    trunk and legs), placed at the trunk's planar pose every step: collisions are PyBullet
-    closest-point distances <= 0 between that prism and the obstacles. The lidar sits on the
-    trunk and ignores the robot's own links.
+    The robot geometry that the safety controller, the free region, the room's route check and the
+    footprint check use is the ``robot`` footprint, placed at the trunk's planar pose (the trunk
+    link origin and heading). The default, ``"a1"`` (:func:`a1_footprint`), is the rectangle from
+    0.41 m behind to 0.35 m ahead of the trunk origin, 0.62 m wide: it covers every link of the
+    walking A1 with at least 1.5 cm to spare (``scripts/a1_footprint_coverage.py``). The paper's
+    0.63 m x 0.3 m ``"rectangle"`` covers the trunk but not the rear knees (7.5 cm behind it) nor
+    the toes (up to 14 cm beside it). The lidar sits on the trunk and ignores the robot's own links.
+
+    ## Contacts
+    Contacts are judged on the true body: every link of the URDF A1 (trunk, imu, hips, shoulders,
+    thighs, calves, toes) against every obstacle of the room (walls and boxes; never the floor,
+    never the footprint prism).
+
+    * **Every physics step** of the control period: the contact manifold Bullet built in that step
+      (``p.getContactPoints``, computed on the configuration the step started from). A point at
+      distance <= 0 is a contact; the distances it holds (Bullet keeps only pairs closer than
+      about 1 mm) also lower the period's clearance.
+    * **At the end of the period**: the smallest link-obstacle distance by ``p.getClosestPoints``,
+      exact (up to Bullet's ~1 mm collision margins). Only obstacles the body's reach bound does
+      not rule out are queried, nearest first, each bounded by the best distance so far.
+
+    All ``substeps + 1`` configurations of a period are therefore checked, which leaves only a
+    contact that begins and ends between two physics steps: a link's geometry moves at most
+    6.7 mm in one physics step (measured at every step of the coverage walks, abrupt command
+    switches included; 6.3 mm at constant commands), so such a contact is shallower than half
+    that, 3.4 mm. Links also collide physically with the obstacles, so they cannot pass through
+    one (the thinnest, the calf, is 16 mm thick).
+
+    ``info["collision"]`` / ``info["collisions"]`` count contact onsets of the links,
+    ``info["clearance"]`` is the period's smallest link-obstacle distance (the distances at both
+    ends of the period and every contact distance in between; negative: ``info["penetration"]``)
+    and ``info["body_contact_links"]`` names the links in contact during the step (sorted; ``()``
+    without contact). The footprint prism is checked as the kinematic robots are, by conservative
+    advancement along the SE(2) motion that joins the period's walked start and end poses, and
+    reported as ``info["footprint_collision"]``, ``info["footprint_collisions"]`` and
+    ``info["footprint_clearance"]``: the geometry the controllers certify. Cost per control step
+    (2-core Xeon): about 30 us to read the ten contact manifolds and 60 us for the closest-point
+    query, some 1.5 % of a step.
 
     A walking robot does not change its velocity within one control period: it lags the
     command by about 0.1-0.15 s and walks up to 2 cm off the commanded step
@@ -74,7 +121,8 @@ class IndoorA1Env(PlanarNavEnv):
     ``|pitch|`` above ``fall_tilt``. Truncation by the registered ``max_episode_steps`` (120 s).
 
     ## Info
-    Everything :class:`envs.ForestEnv` reports, plus ``fell`` (this step), ``falls`` (0 or 1),
+    Everything :class:`envs.ForestEnv` reports (contacts as in "Contacts" above), plus
+    ``body_contact_links``, ``fell`` (this step), ``falls`` (0 or 1),
     ``trunk_height`` (m), ``roll``, ``pitch`` (rad), ``measured_twist`` (the simulator's trunk
     velocity in the heading frame and yaw rate, averaged over the control period) and
     ``sim_time`` (s since the episode began walking) and ``motion_error`` (m: distance between the
@@ -86,6 +134,7 @@ class IndoorA1Env(PlanarNavEnv):
 
     | argument | default | meaning |
     |---|---|---|
+    | ``robot`` | ``"a1"`` | the footprint: ``"a1"`` (:func:`a1_footprint`), a name of ``envs.robots`` or a shape |
     | ``length``, ``width`` | 12, 3 | room size, m |
     | ``n_obstacles`` | (6, 10) | range of the number of boxes |
     | ``box_size`` | (0.2, 0.7) | range of box side lengths, m |
@@ -100,7 +149,7 @@ class IndoorA1Env(PlanarNavEnv):
     def __init__(
         self,
         *,
-        robot: str | Shape = "rectangle",
+        robot: str | Shape = "a1",
         control_rate: float = 50.0,
         physics_rate: float = 500.0,
         v_max: float = 0.5,
@@ -138,7 +187,7 @@ class IndoorA1Env(PlanarNavEnv):
                 f"and {control_rate}"
             )
         super().__init__(
-            robot=robot,
+            robot=a1_footprint() if isinstance(robot, str) and robot == "a1" else robot,
             control_rate=control_rate,
             v_max=v_max,
             omega_max=omega_max,
@@ -183,6 +232,13 @@ class IndoorA1Env(PlanarNavEnv):
         self._fell = False
         self._measured = np.zeros(3)
         self._motion_error = 0.0
+        # The true body's contact bookkeeping (class docs, "Contacts"): polled after every
+        # physics step of a control period, judged at the period's end.
+        self._watch_contacts = False
+        self._step_min_distance = math.inf
+        self._step_contact_links: set[int] = set()
+        self._body_clearance = math.inf
+        self._contact_links: tuple[str, ...] = ()
         # A bad room option fails at construction: draw one room with a throwaway generator.
         indoor_world(np.random.default_rng(0), self.robot, **self._room_options)
 
@@ -196,8 +252,12 @@ class IndoorA1Env(PlanarNavEnv):
         c = self._scene.client
         p.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
         p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, physicsClientId=c)
-        p.loadURDF(f"{pybullet_data.getDataPath()}/plane.urdf", physicsClientId=c)
+        self.floor_id = p.loadURDF(f"{pybullet_data.getDataPath()}/plane.urdf", physicsClientId=c)
         self.a1 = A1Robot(c)
+        self._link_names = link_names(c, self.a1.body)
+        self._obstacles = frozenset(int(k) for k in self._scene.obstacle_ids)  # not the floor, not the prism
+        # No point of the A1 is ever farther than this from the trunk origin (any joint angles).
+        self._body_reach = reach_bound(BodyGeometry.of(c, self.a1.body))
         # Lidar rays skip the robot group; the A1 still collides with the floor and obstacles.
         for link in range(-1, p.getNumJoints(self.a1.body, physicsClientId=c)):
             p.setCollisionFilterGroupMask(self.a1.body, link, ROBOT_GROUP, -1, physicsClientId=c)
@@ -227,15 +287,18 @@ class IndoorA1Env(PlanarNavEnv):
         return pose
 
     def _advance(self, action: np.ndarray) -> Pose2D:
+        self._step_min_distance, self._step_contact_links = math.inf, set()
         if self.falls:  # down since reset: nothing to walk with
             return self.pose
         planned = self.pose.compose(se2_exp(action, self.control_dt))
         self.gait.set_command(*action)
         measured = np.zeros(3)
+        self._watch_contacts = True
         for _ in range(self.substeps):
             self._physics_step()
             st = self.a1.read_state()
             measured += (st.velocity_yaw[0], st.velocity_yaw[1], st.omega_world[2])
+        self._watch_contacts = False
         self._state = st  # the state after the period: fall check, pose and info all read it
         self._measured = measured / self.substeps
         self.sim_time += self.substeps * self.physics_dt
@@ -248,6 +311,41 @@ class IndoorA1Env(PlanarNavEnv):
             wrap_angle(pose.yaw - planned.yaw)
         )
         return pose
+
+    def _judge_contact(self, start: Pose2D, twist: np.ndarray) -> ContactCheck:
+        """The A1's links against the obstacles over the control period just walked, and the
+        footprint prism along the walked planar motion (class docs, "Contacts")."""
+        # The footprint moves with the trunk, not with the command: advance it on the SE(2) motion
+        # that joins the walked start and end poses in one control period.
+        walked = se2_log(self.pose.relative_to(start)) / self.control_dt
+        footprint = super()._judge_contact(start, walked)
+        end, end_links = self._body_end_clearance()
+        lowest = min(self._body_clearance, self._step_min_distance, end)
+        self._body_clearance = end
+        self._contact_links = self._names(self._step_contact_links | end_links)
+        return ContactCheck(
+            lowest,
+            lowest <= 0.0,
+            end,
+            footprint.footprint_clearance,
+            footprint.footprint_touching,
+            footprint.footprint_end_touching,
+        )
+
+    def _judge_contact_at_rest(self) -> ContactCheck:
+        """The standing A1's links and the footprint prism where they are after the stand-up."""
+        footprint = super()._judge_contact_at_rest()
+        end, links = self._body_end_clearance()
+        self._body_clearance = end
+        self._contact_links = self._names(links)
+        return ContactCheck(
+            end,
+            end <= 0.0,
+            end,
+            footprint.footprint_clearance,
+            footprint.footprint_touching,
+            footprint.footprint_end_touching,
+        )
 
     def _failed(self) -> bool:
         return self._fell
@@ -263,16 +361,56 @@ class IndoorA1Env(PlanarNavEnv):
             "measured_twist": self._measured.copy(),
             "sim_time": self.sim_time,
             "motion_error": self._motion_error,
+            "body_contact_links": self._contact_links,
         }
 
     # ------------------------------------------------------------------------------------------
     def _physics_step(self) -> None:
         self.gait.step()
-        p.stepSimulation(physicsClientId=self._scene.client)
+        c = self._scene.client
+        p.stepSimulation(physicsClientId=c)
+        if self._watch_contacts:
+            # The contact manifold Bullet built in this step (on the configuration the step
+            # started from): the A1-obstacle points closer than about 1 mm. Reading it is nearly
+            # free; a distance <= 0 is a contact. The floor is not an obstacle.
+            for pt in p.getContactPoints(bodyA=self.a1.body, physicsClientId=c):
+                if pt[2] in self._obstacles:
+                    d = pt[8]
+                    self._step_min_distance = min(self._step_min_distance, d)
+                    if d <= 0.0:
+                        self._step_contact_links.add(pt[3])
+
+    def _body_end_clearance(self) -> tuple[float, set[int]]:
+        """Smallest distance from any A1 link to any obstacle now, and the links in contact.
+
+        Exact up to Bullet's collision margins. With ``d_k`` the trunk origin's planar distance
+        to obstacle ``k`` (obstacles span the floor to 1 m, the whole A1): the origin lies inside
+        the trunk, so the clearance is at most ``min_k d_k``, where the search starts; no link
+        point is farther than the reach bound ``R`` from the origin, so an obstacle with
+        ``d_k - R`` above the best distance found so far cannot be nearer. The others are
+        queried nearest first by ``p.getClosestPoints`` within the best distance so far.
+        """
+        d = self.world.map.obstacle_distances(self.pose.translation)[0]
+        if d.size == 0:
+            return math.inf, set()
+        order = np.argsort(d)
+        best, links = float(d[order[0]]), set()
+        c, body, ids = self._scene.client, self.a1.body, self._scene.obstacle_ids
+        for k in order:
+            if d[k] - self._body_reach > best:
+                break
+            for pt in p.getClosestPoints(body, int(ids[k]), max(best, 0.0) + 1e-3, physicsClientId=c):
+                best = min(best, pt[8])
+                if pt[8] <= 0.0:
+                    links.add(pt[3])
+        return float(best), links
+
+    def _names(self, links: set[int]) -> tuple[str, ...]:
+        return tuple(sorted(self._link_names[k] for k in links))
 
     @staticmethod
     def _trunk_pose(st: A1State) -> Pose2D:
-        return Pose2D(float(st.origin[0]), float(st.origin[1]), float(st.rpy[2]))
+        return Pose2D(*st.planar_pose)
 
     def _has_fallen(self, st: A1State) -> bool:
         return bool(

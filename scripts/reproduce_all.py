@@ -177,7 +177,7 @@ def write_index(out: Path, log: dict) -> Path:
         else:
             ran = entry["date"] + ("" if entry["ok"] else " (FAILED)")
             wall = f"{entry['wall_s'] / 60:.1f} min"
-        files = ", ".join(f"[{f}]({f})" for f in part.files)
+        files = ", ".join(f"[{f}]({f})" if (out / f).exists() else f"{f} (missing)" for f in part.files)
         lines.append(f"| {part.name} | {part.what} | `{shown(part, 'docs/results')}` | {ran} | {wall} | {files} |")
     machines = sorted({entry["machine"] for entry in log.values()})
     lines += ["", "Machines: " + "; ".join(machines) if machines else "", ""]

@@ -207,16 +207,22 @@ def reproduce_indoor(
     max_steps: int | None = None,
     figure_seeds: int = 3,
     footprint_every: int = 75,
+    robot: str = "a1",
 ) -> Report:
-    """The Unitree A1 walking through ``runs`` random rooms: collisions, falls, average speed."""
+    """The Unitree A1 walking through ``runs`` random rooms: contacts of any link, falls, speed.
+
+    ``robot`` is the footprint the controller certifies: ``"a1"``, the env's default that covers
+    every link of the walking A1 (``envs.indoor.a1_footprint``), or a shape name.
+    """
     seeds = range(first_seed, first_seed + runs)
-    results, wall = _sweep("indoor", methods, ["rectangle"], seeds, env_kwargs, max_steps, workers, backend,
+    results, wall = _sweep("indoor", methods, [robot], seeds, env_kwargs, max_steps, workers, backend,
                            progress, "A1 runs")  # fmt: skip
     shown = [r for r in results if r.job.seed in set(seeds[:figure_seeds])]
     tables = "## IndoorA1 traversal\n\n" + indoor_table(results)
     notes = (
-        "The A1 walks on the PyBullet trot controller (envs.a1); the footprint is the 0.63 m x 0.3 m "
-        "rectangle that covers its trunk and legs. The paper reports 0.4 m/s on average and a 21 ms "
-        "average solve on its laptop."
+        "The A1 walks on the PyBullet trot controller (envs.a1). Contacts are those of every link of the "
+        "URDF A1 with every obstacle, at every physics step (IndoorA1Env docs, 'Contacts'); footprint "
+        f"contacts are those of the certified footprint ({robot!r}) at the trunk's pose. The paper "
+        "reports 0.4 m/s on average and a 21 ms average solve on its laptop."
     )
     return _write(out, name, f"IndoorA1, {runs} rooms", command, tables, notes, results, shown, wall, footprint_every)

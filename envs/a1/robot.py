@@ -81,6 +81,12 @@ class A1State:
     q: np.ndarray  #: (12,) joint angles, legs FR, FL, RR, RL, each (abduction, thigh, knee)
     dq: np.ndarray  #: (12,) joint rates
 
+    @property
+    def planar_pose(self) -> tuple[float, float, float]:
+        """``(x, y, yaw)``: the trunk link origin on the floor and the heading, the planar pose
+        at which ``SOSNav/IndoorA1-v0`` places the footprint (x forward, y left)."""
+        return float(self.origin[0]), float(self.origin[1]), float(self.rpy[2])
+
 
 class A1Robot:
     """The A1 in a PyBullet client, torque controlled.

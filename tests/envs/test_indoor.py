@@ -10,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import envs  # noqa: F401
 from agents import SOSTrackerAgent
+from envs.indoor import a1_footprint
 from envs.route import find_route
 from envs.worlds import indoor_world
 from sos_safety import ConfigError, Polygon
@@ -28,7 +29,12 @@ def test_check_env_passes(env):
 
 
 def test_room_is_generated_with_a_route_for_the_footprint():
-    robot = Polygon.rectangle(0.63, 0.3)
+    robot = a1_footprint()  # the default: the footprint that covers the walking A1
+    env = gym.make("SOSNav/IndoorA1-v0")
+    try:
+        np.testing.assert_array_equal(env.unwrapped.robot.vertices, robot.vertices)
+    finally:
+        env.close()
     for seed in range(5):
         world = indoor_world(np.random.default_rng(seed), robot, route_clearance=0.05)
         x0, x1, y0, y1 = world.map.bounds

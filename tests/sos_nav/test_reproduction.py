@@ -1,4 +1,4 @@
-"""The paper's acceptance numbers, on demand (``pytest -m slow``): 30 forests per method, the A1."""
+"""The paper's acceptance numbers, on demand (``pytest -m slow``): 30 forests, 20 A1 rooms."""
 
 from __future__ import annotations
 
@@ -16,13 +16,15 @@ def test_forest_30_runs_ours_beats_the_papers_numbers_and_rmp_aggressive_reaches
     ours = stats["sos"]
     assert ours["collisions"][1] == 0 and ours["collision_free_success_rate"] == 1.0
     assert ours["tracking_error"][2] <= 0.159 and ours["eta"] <= 1.148  # the paper's own numbers
-    assert ours["uncertified"] == 0
+    assert ours["uncertified"] == 0 and ours["false_claims"] == 0 and ours["max_penetration"] == 0.0
     assert stats["rmp_aggressive"]["success_rate"] >= 0.9  # as in the paper (100 %)
     assert (tmp_path / "forest.md").exists() and (tmp_path / "forest.png").exists()
 
 
-def test_indoor_a1_10_rooms(tmp_path):
-    report = reproduce_indoor(10, workers=2, out=tmp_path, progress=False)
+def test_indoor_a1_20_rooms(tmp_path):
+    """Seeds 0-19: every room crossed, no fall, no contact of any A1 link with any obstacle."""
+    report = reproduce_indoor(20, workers=2, out=tmp_path, progress=False)
     s = summarize(report.results)
     assert s["collisions"][1] == 0 and s["falls"] == 0 and s["collision_free_success_rate"] == 1.0
+    assert s["uncertified"] == 0 and s["false_claims"] == 0
     assert s["average_speed"] >= 0.4  # the paper's real A1
