@@ -1,6 +1,6 @@
 """Regenerate every report that README.md and BENCHMARKS.md cite, into ``docs/results/``.
 
-    python scripts/reproduce_all.py                       # everything (make reproduce), hours on 2 cores
+    python scripts/reproduce_all.py                       # everything (make reproduce), ~50 min on 2 cores
     python scripts/reproduce_all.py --only forest,a1      # some parts
     python scripts/reproduce_all.py --list                # the parts, their commands and typical wall times
 
@@ -31,7 +31,7 @@ class Part:
     what: str
     argv: tuple[str, ...]  # "{out}" is replaced by the output folder; "sos-nav" by the CLI module
     files: tuple[str, ...]  # produced under the output folder
-    typical_minutes: float
+    typical_minutes: float  # wall time on the 2-core machine of BENCHMARKS.md, the last full run
 
 
 PARTS: tuple[Part, ...] = (
@@ -40,63 +40,63 @@ PARTS: tuple[Part, ...] = (
         "Table I solver benchmark: ours against the paper's relaxation rebuilt per call",
         ("scripts/bench_solver.py", "--scenarios", "300", "--output", "{out}/bench_solver.md"),
         ("bench_solver.md",),
-        4,
+        2,
     ),
     Part(
         "moment",
         "the moment path on its own: flat truncation, certified optimality, gaps (500 scenarios per shape)",
         ("scripts/bench_moment_extraction.py", "--scenarios", "500", "--out", "{out}/moment_extraction.md"),
         ("moment_extraction.md",),
-        8,
+        1,
     ),
     Part(
         "solver3d",
         "the SE(3) solve",
         ("scripts/bench_solver_3d.py", "--scenarios", "200", "--planar", "--output-dir", "{out}"),
         ("bench_solver_3d.md",),
-        6,
+        1,
     ),
     Part(
         "lturn",
         "Table I in the L-turn, every geometry",
         ("sos-nav", "lturn", "--out", "{out}", "--name", "lturn", "--no-progress"),
         ("lturn.md", "lturn.csv", "lturn.png"),
-        2,
+        0.5,
     ),
     Part(
         "forest",
         "Tables II and III: 30 forests, every method",
         ("sos-nav", "forest", "--runs", "30", "--workers", "2", "--out", "{out}", "--name", "forest", "--no-progress"),
         ("forest.md", "forest.csv", "forest.png"),
-        50,
+        28,
     ),
     Part(
         "a1",
         "the walking A1 through 20 rooms (seeds 0-19)",
         ("sos-nav", "a1", "--runs", "20", "--workers", "2", "--out", "{out}", "--name", "indoor_a1", "--no-progress"),
         ("indoor_a1.md", "indoor_a1.csv", "indoor_a1.png"),
-        15,
+        2,
     ),
     Part(
         "a1_coverage",
         "how well the footprint covers the walking A1's links",
         ("scripts/a1_footprint_coverage.py", "--out", "{out}"),
         ("a1_footprint_coverage.md", "a1_footprint_coverage.csv"),
-        3,
+        1,
     ),
     Part(
         "a1_tracking",
         "the trot controller's twist tracking",
         ("scripts/a1_tracking.py", "--output-dir", "{out}/a1_tracking"),
         ("a1_tracking/report.md",),
-        1,
+        0.5,
     ),
     Part(
         "a1_speed",
         "the A1's real-time factor",
         ("scripts/bench_a1.py", "--seconds", "10", "--repeats", "2", "--out", "{out}"),
         ("bench_a1.md",),
-        2,
+        0.5,
     ),
     Part(
         "track_planned",
@@ -106,7 +106,7 @@ PARTS: tuple[Part, ...] = (
             "--seed", "3", "--out", "{out}", "--name", "track_planned", "--no-progress",
         ),  # fmt: skip
         ("track_planned.md", "track_planned.csv", "track_planned.png"),
-        1,
+        0.5,
     ),
     Part(
         "track_straight",
@@ -116,21 +116,21 @@ PARTS: tuple[Part, ...] = (
             "--seed", "3", "--out", "{out}", "--name", "track_straight", "--no-progress",
         ),  # fmt: skip
         ("track_straight.md", "track_straight.csv", "track_straight.png"),
-        1,
+        0.5,
     ),
     Part(
         "envs",
         "free-region extraction and env step throughput",
         ("scripts/bench_envs.py", "--scans", "500", "--steps", "3000", "--out", "{out}"),
         ("bench_envs.md",),
-        3,
+        0.5,
     ),
     Part(
         "filter",
         "the safety filter's cost against the bare controller",
         ("scripts/bench_filter.py", "--steps", "3000", "--seeds", "3", "--out", "{out}"),
         ("bench_filter.md",),
-        3,
+        0.5,
     ),
     Part(
         "ppo",
@@ -180,6 +180,8 @@ def write_index(out: Path, log: dict) -> Path:
         files = ", ".join(f"[{f}]({f})" if (out / f).exists() else f"{f} (missing)" for f in part.files)
         lines.append(f"| {part.name} | {part.what} | `{shown(part, 'docs/results')}` | {ran} | {wall} | {files} |")
     machines = sorted({entry["machine"] for entry in log.values()})
+    total = sum(entry["wall_s"] for entry in log.values()) / 60
+    lines += ["", f"All parts' last runs together: {total:.0f} min of wall time."]
     lines += ["", "Machines: " + "; ".join(machines) if machines else "", ""]
     path = out / "README.md"
     path.write_text("\n".join(lines))

@@ -3,7 +3,7 @@
     sos-nav lturn                                  # Table I: every shape round the L-turn
     sos-nav forest --runs 30 --workers 2           # Tables II and III: ours, RMP x2, circle CBF
     sos-nav forest --runs 4 --backend ray          # the same sweep on Ray (RAY_ADDRESS or local)
-    sos-nav a1 --runs 10 --workers 2               # the walking A1 through random rooms
+    sos-nav a1 --runs 20 --workers 2               # the walking A1 through random rooms
     sos-nav track --trajectory examples/forest_seed3_planned.csv --world forest --seed 3
     sos-nav track --trajectory path.csv --map grid.png --resolution 0.05   # a user's own map
     sos-nav train --algo ppo --filter              # PPO with the safety filter (sos_nav.train)
@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(sub_parser=p)
 
     p = sub.add_parser("a1", help="the walking Unitree A1 through random rooms")
-    p.add_argument("--runs", type=int, default=10, help="rooms (default: 10)")
+    p.add_argument("--runs", type=int, default=20, help="rooms (default: 20)")
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
     _common(p, "sos", 2, "indoor_a1")

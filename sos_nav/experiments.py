@@ -193,7 +193,7 @@ def reproduce_forest(
 
 
 def reproduce_indoor(
-    runs: int = 10,
+    runs: int = 20,
     methods: Sequence[str] = ("sos",),
     *,
     first_seed: int = 0,
