@@ -69,8 +69,26 @@ def numerical_rank(M: np.ndarray, tol: float) -> int:
     return int(np.sum(eig > tol * max(eig[-1], 1e-300)))
 
 
+class FlatTruncation:
+    """The flat-truncation test on a moment matrix's numerical ranks ``rank`` (order ``d``) and
+    ``rank_lower`` (order ``d - 1``), shared by the global and the per-branch matrices."""
+
+    rank: int
+    rank_lower: int
+
+    @property
+    def flat(self) -> bool:
+        """Flat truncation: ``rank M_d = rank M_{d-1}``."""
+        return self.rank == self.rank_lower
+
+    @property
+    def flat_rank_one(self) -> bool:
+        """Flat of rank one: the measure is (numerically) a point mass, read off the first moments."""
+        return self.rank == 1 and self.rank_lower == 1
+
+
 @dataclass
-class BranchMoments:
+class BranchMoments(FlatTruncation):
     """One screw branch's share of the relaxation's measure (localized programs only).
 
     ``M`` is ``L_y(ell_b [u]_d [u]_d^T) / L_y(ell_b)`` with ``d = l - 1``: the moment matrix of
@@ -85,19 +103,9 @@ class BranchMoments:
     w_read: float  # L_y(ell_b w) / L_y(ell_b): equals w_b on the variety, up to solver accuracy
     v_hat: np.ndarray  # L_y(ell_b v) / L_y(ell_b): the conditional mean, the atom's v_hat
 
-    @property
-    def flat(self) -> bool:
-        """Flat truncation of the localized moment matrix: ``rank M_d = rank M_{d-1}``."""
-        return self.rank == self.rank_lower
-
-    @property
-    def flat_rank_one(self) -> bool:
-        """The conditional measure is (numerically) the point mass at ``(w_b, v_hat)``."""
-        return self.rank == 1 and self.rank_lower == 1
-
 
 @dataclass
-class MomentSolution:
+class MomentSolution(FlatTruncation):
     status: str  # Clarabel status
     bound: float  # the relaxation's optimal value J_{k,l} (a lower bound on J_k): min(primal, dual)
     u: np.ndarray  # (w, v_x, v_y) = first-order moments
@@ -106,15 +114,6 @@ class MomentSolution:
     solver_time: float
     iterations: int
     branches: list[BranchMoments] = field(default_factory=list)  # mass > BRANCH_MASS_TOL only
-
-    @property
-    def flat(self) -> bool:
-        """Global flat truncation, ``rank M_l[y*] = rank M_{l-1}[y*]``."""
-        return self.rank == self.rank_lower
-
-    @property
-    def flat_rank_one(self) -> bool:
-        return self.rank == 1 and self.rank_lower == 1
 
     @property
     def atoms(self) -> list[tuple[int, np.ndarray, float]]:
