@@ -52,7 +52,7 @@ def test_lturn_table_one_every_geometry_collision_free(tmp_path, capsys):
     assert f"report: {tmp_path / 'lturn.md'}" in out
     with open(tmp_path / "lturn.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [r["robot"] for r in rows] == ["triangle", "diamond", "hexagon", "ellipse"]
+    assert [r["robot"] for r in rows] == ["triangle", "diamond", "hexagon", "ellipse", "rectangle"]
     assert all(r["reached_goal"] == "1" and r["collisions"] == "0" and r["uncertified_commands"] == "0" for r in rows)
     md = (tmp_path / "lturn.md").read_text()
     assert "8.71 / 42.66 / 15.36" in md and "![trajectories](lturn.png)" in md
