@@ -42,6 +42,17 @@ def _outline(robot, n: int = 1024) -> np.ndarray:
     return densify(B, max(2, n // len(B)))
 
 
+def _circles_to_polygon(circles: np.ndarray, V: np.ndarray) -> float:
+    """Exact distance from disks ``(x, y, r)`` to the boundary of the polygon ``V`` (closed form:
+    centre-to-segment distances minus the radius; sampling the outline overestimates it on long
+    edges)."""
+    C, E0 = circles[:, :2], V
+    E = np.roll(V, -1, axis=0) - V
+    t = np.clip(np.einsum("cek,ek->ce", C[:, None, :] - E0[None], E) / np.einsum("ek,ek->e", E, E), 0.0, 1.0)
+    nearest = E0[None] + t[..., None] * E[None]
+    return float((np.linalg.norm(C[:, None, :] - nearest, axis=2).min(axis=1) - circles[:, 2]).min())
+
+
 def _random_world(rng: np.random.Generator, robot, clearance: float) -> WorldMap:
     circles = []
     outline = _outline(robot)
@@ -83,9 +94,9 @@ def test_region_contains_footprint_and_no_obstacle(seed, name, clearance):
     # robot itself is closer (then every margin is capped at the robot's own clearance).
     slack = (region.A @ points.T - region.b[:, None]).max(axis=0)  # distance outside, >= 0
     # (Clearance of the outer polygon F the extractor works with, which contains the shape.)
-    outer_clear = world.distance(_outline(Polygon(extractor.V))).min()
+    outer_clear = _circles_to_polygon(world.circles, extractor.V)
     # (General shapes are certified on boundary samples: faces keep that spacing, extractor._pad.)
-    assert slack.min() >= min(0.03, outer_clear) - extractor._pad - 1e-5  # outline sampled at 1 mm
+    assert slack.min() >= min(0.03, outer_clear) - extractor._pad - 1e-9
     # And the region is free: no sample of it lies in an obstacle (the scan saw what matters).
     assert world.distance(_region_samples(region, rng)).min() >= -1e-9
 
