@@ -381,29 +381,10 @@ class IndoorA1Env(PlanarNavEnv):
                         self._step_contact_links.add(pt[3])
 
     def _body_end_clearance(self) -> tuple[float, set[int]]:
-        """Smallest distance from any A1 link to any obstacle now, and the links in contact.
-
-        Exact up to Bullet's collision margins. With ``d_k`` the trunk origin's planar distance
-        to obstacle ``k`` (obstacles span the floor to 1 m, the whole A1): the origin lies inside
-        the trunk, so the clearance is at most ``min_k d_k``, where the search starts; no link
-        point is farther than the reach bound ``R`` from the origin, so an obstacle with
-        ``d_k - R`` above the best distance found so far cannot be nearer. The others are
-        queried nearest first by ``p.getClosestPoints`` within the best distance so far.
-        """
-        d = self.world.map.obstacle_distances(self.pose.translation)[0]
-        if d.size == 0:
-            return math.inf, set()
-        order = np.argsort(d)
-        best, links = float(d[order[0]]), set()
-        c, body, ids = self._scene.client, self.a1.body, self._scene.obstacle_ids
-        for k in order:
-            if d[k] - self._body_reach > best:
-                break
-            for pt in p.getClosestPoints(body, int(ids[k]), max(best, 0.0) + 1e-3, physicsClientId=c):
-                best = min(best, pt[8])
-                if pt[8] <= 0.0:
-                    links.add(pt[3])
-        return float(best), links
+        """Smallest distance from any A1 link to any obstacle now, and the links in contact
+        (:meth:`envs.scene.BulletScene.body_clearance` from the trunk origin, which lies inside
+        the trunk, with the body's guaranteed reach bound)."""
+        return self._scene.body_clearance(self.a1.body, self.pose.translation, self._body_reach)
 
     def _names(self, links: set[int]) -> tuple[str, ...]:
         return tuple(sorted(self._link_names[k] for k in links))

@@ -104,23 +104,33 @@ class BulletScene:
 
     def clearance(self, pose: Pose2D, robot_radius: float) -> float:
         """Distance from the robot prism (at ``pose``, already set) to the nearest obstacle, by
-        PyBullet closest-point queries; negative when they overlap.
+        PyBullet closest-point queries; negative when they overlap (see :meth:`body_clearance`)."""
+        return self.body_clearance(self.robot_id, pose.translation, robot_radius)[0]
 
-        Only bodies whose 2-D distance from the robot's origin, minus the robot radius, could be
-        below the nearest such distance are queried (the origin lies inside the robot, so that
-        distance bounds the clearance from above).
+    def body_clearance(self, body: int, origin: np.ndarray, reach: float) -> tuple[float, set[int]]:
+        """Smallest distance from ``body`` (all its links) to any obstacle, and the links in contact.
+
+        Exact up to Bullet's collision margins. ``origin`` is a planar point inside the body and
+        no point of the body is farther than ``reach`` from it. Obstacles span every height the
+        body occupies, so with ``d_k`` the origin's planar distance to obstacle ``k`` the clearance
+        is at most ``min_k d_k``, where the search starts, and an obstacle with ``d_k - reach``
+        above the best distance found so far cannot be nearer; the others are queried nearest
+        first by ``p.getClosestPoints`` within the best distance so far.
         """
         if self.world is None or self.world.n_obstacles == 0:
-            return float("inf")
-        d_origin = self.world.obstacle_distances(pose.translation)[0]
-        upper = float(d_origin.min())
-        candidates = np.flatnonzero(d_origin - robot_radius <= upper)
-        best = upper
-        for k in candidates:
-            pts = p.getClosestPoints(self.robot_id, int(self.obstacle_ids[k]), best + 1e-3, physicsClientId=self.client)
-            for pt in pts:
+            return float("inf"), set()
+        d = self.world.obstacle_distances(origin)[0]
+        order = np.argsort(d)
+        best, links = float(d[order[0]]), set()
+        for k in order:
+            if d[k] - reach > best:
+                break
+            obstacle = int(self.obstacle_ids[k])
+            for pt in p.getClosestPoints(body, obstacle, max(best, 0.0) + 1e-3, physicsClientId=self.client):
                 best = min(best, pt[8])
-        return float(best)
+                if pt[8] <= 0.0:
+                    links.add(pt[3])
+        return float(best), links
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:

@@ -98,25 +98,21 @@ PARTS: tuple[Part, ...] = (
         ("bench_a1.md",),
         0.5,
     ),
-    Part(
-        "track_planned",
-        "tracking the collision-free forest reference",
-        (
-            "sos-nav", "track", "--trajectory", "examples/forest_seed3_planned.csv", "--world", "forest",
-            "--seed", "3", "--out", "{out}", "--name", "track_planned", "--no-progress",
-        ),  # fmt: skip
-        ("track_planned.md", "track_planned.csv", "track_planned.png"),
-        0.5,
-    ),
-    Part(
-        "track_straight",
-        "tracking a reference straight through the trees",
-        (
-            "sos-nav", "track", "--trajectory", "examples/forest_seed3_straight.csv", "--world", "forest",
-            "--seed", "3", "--out", "{out}", "--name", "track_straight", "--no-progress",
-        ),  # fmt: skip
-        ("track_straight.md", "track_straight.csv", "track_straight.png"),
-        0.5,
+    *(
+        Part(
+            f"track_{kind}",
+            what,
+            (
+                "sos-nav", "track", "--trajectory", f"examples/forest_seed3_{kind}.csv", "--world", "forest",
+                "--seed", "3", "--out", "{out}", "--name", f"track_{kind}", "--no-progress",
+            ),  # fmt: skip
+            tuple(f"track_{kind}.{ext}" for ext in ("md", "csv", "png")),
+            0.5,
+        )
+        for kind, what in (
+            ("planned", "tracking the collision-free forest reference"),
+            ("straight", "tracking a reference straight through the trees"),
+        )
     ),
     Part(
         "envs",
