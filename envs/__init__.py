@@ -6,7 +6,12 @@ Importing this package registers:
 * ``SOSNav/Forest-v0``: the 8 m x 36 m forest (:class:`envs.ForestEnv`);
 * ``SOSNav/IndoorA1-v0``: the URDF Unitree A1 walking through a 3 m x 12 m room
   (:class:`envs.IndoorA1Env`);
-* ``SOSNav/Map-v0``: a user's occupancy map from a PNG or NumPy grid (:class:`envs.MapEnv`).
+* ``SOSNav/Map-v0``: a user's occupancy map from a PNG or NumPy grid (:class:`envs.MapEnv`);
+* ``SOSNav/Crowd-v0``: a plaza with people walking on their own paths (:class:`envs.CrowdEnv`).
+
+Every env takes ``faults={...}`` (:class:`envs.Faults`: lost beams and scans, ghosts, noise, late
+and sparse scans, command latency, twist and odometry error; pushes, payload and friction for
+the A1) and ``movers=N, mover_speed=v`` (people walking through the world).
 
 ``gym.make(id, robot="ellipse", control_rate=50, lidar_noise=0.01, ...)`` overrides any
 constructor argument. The interface a controller or a safety filter uses: ``env.unwrapped.robot``
@@ -17,6 +22,8 @@ constructor argument. The interface a controller or a safety filter uses: ``env.
 
 from gymnasium.envs.registration import register, registry
 
+from .crowd import CrowdEnv
+from .faults import Faults
 from .forest import ForestEnv
 from .indoor import IndoorA1Env
 from .lturn import LTurnEnv
@@ -30,13 +37,16 @@ _ENVS = {
     "SOSNav/Forest-v0": ("envs.forest:ForestEnv", 15000),  # 300 s at 50 Hz
     "SOSNav/IndoorA1-v0": ("envs.indoor:IndoorA1Env", 6000),  # 120 s at 50 Hz
     "SOSNav/Map-v0": ("envs.map_env:MapEnv", 15000),  # 300 s at 50 Hz
+    "SOSNav/Crowd-v0": ("envs.crowd:CrowdEnv", 6000),  # 120 s at 50 Hz
 }
 for _id, (_entry, _steps) in _ENVS.items():
     if _id not in registry:
         register(id=_id, entry_point=_entry, max_episode_steps=_steps)
 
 __all__ = [
+    "CrowdEnv",
     "EpisodeRecorder",
+    "Faults",
     "ForestEnv",
     "IndoorA1Env",
     "LTurnEnv",

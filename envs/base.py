@@ -18,12 +18,16 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sos_safety import ConfigError, InputError, Pose2D, Shape, se2_exp
+from sos_safety import ConfigError, InputError, Pose2D, Shape, se2_exp, se2_log
 from sos_safety.geometry import wrap_angle
 
+from .fault_injection import CommandPipeline, ScanStream, corrupt_scan, scale_segments
+from .faults import Faults
 from .free_region import FreeRegion, FreeRegionExtractor
-from .lidar import Lidar
+from .lidar import Lidar, LidarScan
 from .local_planner import LocalPlanner
+from .movers import MoverBodies, Movers, polygon_circle_distance
+from .obstacle_memory import ObstacleMemory
 from .options import check_number
 from .rendering import TopDownRenderer
 from .robots import footprint_polygon, inscribed_radius, make_robot
@@ -38,6 +42,17 @@ CONTACT_TOLERANCE = 1e-3
 #: Lowest ``control_rate`` (Hz). The contact check holds at any rate (it subdivides the step);
 #: below this the lidar and the local planner's one-lookahead reference lose their meaning.
 MIN_CONTROL_RATE = 1.0
+#: Defaults of the moving obstacles (people): radius, m; speed bound, m/s.
+MOVER_RADIUS = 0.25
+MOVER_SPEED = 0.8
+#: A mover may cover at most this much (m) between what the robot last saw and the end of the
+#: command it chooses: the obstacle memory forgets points whose inflation passes it.
+MAX_MOVER_INFLATION = 0.5
+#: The robot counts as moving (for at-fault contacts) when some point of it moves faster, m/s.
+MOVING_SPEED = 1e-6
+
+#: A piece of executed motion: the body twist and how long it is held, s.
+Segment = tuple[np.ndarray, float]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +69,12 @@ class ContactCheck:
             (kinematic robots).
         footprint_touching: the footprint prism touched an obstacle during the step.
         footprint_end_touching: the footprint prism is in contact at the end of the step.
+        mover_clearance: the footprint's smallest distance to any mover over the step (m).
+        mover_touching: the robot touched a moving obstacle during the step.
+        at_fault_touching: a contact the robot is responsible for: any contact with a static
+            obstacle, or with a mover at an instant when the robot was moving.
+        at_fault_end_touching: such a contact holds at the end of the step.
+        at_fault_mover_touching, at_fault_mover_end_touching: the same for movers only.
     """
 
     clearance: float
@@ -62,6 +83,12 @@ class ContactCheck:
     footprint_clearance: float
     footprint_touching: bool
     footprint_end_touching: bool
+    mover_clearance: float = math.inf
+    mover_touching: bool = False
+    at_fault_touching: bool = False
+    at_fault_end_touching: bool = False
+    at_fault_mover_touching: bool = False
+    at_fault_mover_end_touching: bool = False
 
     @property
     def end_touching(self) -> bool:
@@ -112,6 +139,8 @@ class PlanarNavEnv(gym.Env):
     uses_planner: ClassVar[bool] = True
     #: Check at every reset that the start pose is collision-free (worlds the user draws).
     validate_start: ClassVar[bool] = False
+    #: A legged robot: the legged faults (push, payload, friction) apply.
+    legged: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -134,6 +163,12 @@ class PlanarNavEnv(gym.Env):
         collision_penalty: float = 10.0,
         time_penalty: float = 0.1,
         goal_bonus: float = 10.0,
+        faults: Faults | Mapping | None = None,
+        movers: int = 0,
+        mover_speed: float = MOVER_SPEED,
+        mover_radius: float = MOVER_RADIUS,
+        obstacle_memory: bool = True,
+        memory_age: float = 2.0,
         render_mode: str | None = None,
     ):
         super().__init__()
@@ -167,6 +202,15 @@ class PlanarNavEnv(gym.Env):
             )
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(self.control_rate))}
+        self.faults = Faults.coerce(faults)
+        self.faults.check_for(control_rate=self.control_rate, legged=self.legged)
+        if not isinstance(movers, int) or isinstance(movers, bool) or movers < 0:
+            raise ConfigError(f"movers must be an integer >= 0, got {movers!r}")
+        self.n_movers = movers
+        self.mover_speed = check_number("mover_speed", mover_speed)
+        self.mover_radius = check_number("mover_radius", mover_radius)
+        self.obstacle_memory = bool(obstacle_memory)
+        self.memory_age = check_number("memory_age", memory_age)
 
         self._scene = BulletScene(gui=render_mode == "human")
         try:
@@ -181,10 +225,15 @@ class PlanarNavEnv(gym.Env):
         except ConfigError:
             self._scene.close()  # do not leak the physics client of a rejected configuration
             raise
-        self.lidar_range, lidar_noise = self._lidar.max_range, self._lidar.noise_std
+        self.lidar_range = self._lidar.max_range
+        f = self.faults
         # Range noise can put a return behind the true surface: the faces keep three standard
-        # deviations more. The region's box reaches 2 m beyond the seed (less for short lidars).
-        self.effective_margin = self.region_margin + 3.0 * lidar_noise
+        # deviations more (of the lidar's noise and the declared fault noise together), and a
+        # positive range bias (returns too far) as much again. The region's box reaches 2 m beyond
+        # the seed (less for short lidars).
+        noise_band = 3.0 * math.hypot(self._lidar.noise_std, f.range_noise) + max(f.range_bias, 0.0)
+        self.effective_margin = self.region_margin + noise_band
+        lidar_noise = noise_band / 3.0
         self._extractor = FreeRegionExtractor(
             self.robot,
             margin=self.effective_margin,
@@ -198,6 +247,28 @@ class PlanarNavEnv(gym.Env):
         self._inscribed = inscribed_radius(self.robot)
         # The collision prism's circumradius: no point of it moves faster than |v| + |w| r.
         self._prism_radius = float(np.linalg.norm(self._footprint, axis=1).max())
+
+        # What the robot's stack assumes (the declared bounds): moving obstacles are as fast as
+        # the env says; a static world otherwise.
+        self.assumed_mover_speed = self.mover_speed if self.n_movers else 0.0
+        self._check_mover_speed()
+        self._memory = ObstacleMemory(
+            beam_angles=self._lidar.angles,
+            beam_spacing=self._lidar.beam_spacing,
+            max_range=self.lidar_range,
+            full_circle=math.isclose(self._lidar.fov, 2.0 * math.pi),
+            max_age=self.memory_age,
+            mover_speed=self.assumed_mover_speed,
+            max_inflation=MAX_MOVER_INFLATION,
+            odometry_error=f.odometry_noise,
+            range_tolerance=0.01 + 3.0 * math.hypot(self._lidar.noise_std, f.range_noise) + abs(f.range_bias),
+            trust_empty_scans=f.scan_blackout == 0.0 or not self.obstacle_memory,
+            trust_no_returns=f.beam_dropout == 0.0 and f.scan_blackout == 0.0,
+        )
+        self._scans = ScanStream(f.scan_period(self.control_dt), f.scan_latency)
+        self._commands = CommandPipeline(f.command_latency)
+        self._movers: Movers | None = None
+        self._mover_bodies: MoverBodies | None = None
 
         n = lidar_beams
         big = 1e3
@@ -248,51 +319,132 @@ class PlanarNavEnv(gym.Env):
         self._scene.set_robot_pose(start)
         return start
 
-    def _advance(self, action: np.ndarray) -> Pose2D:
-        """Apply the (clipped) body twist for one control period; returns the new world pose.
-        The kinematic robot holds the twist and moves exactly on SE(2)."""
-        pose = self.pose.compose(se2_exp(action, self.control_dt))
+    def _advance(self, segments: list[Segment]) -> Pose2D:
+        """Execute one control period of motion, the body twists ``segments`` (``(twist,
+        seconds)`` pieces: the command in flight, then the new one; see :mod:`envs.faults`);
+        returns the new world pose. The kinematic robot moves exactly on SE(2)."""
+        pose = self.pose
+        for twist, duration in segments:
+            pose = pose.compose(se2_exp(twist, duration))
         self._scene.set_robot_pose(pose)
         return pose
 
-    def _judge_contact(self, start: Pose2D, twist: np.ndarray) -> ContactCheck:
+    def _judge_contact(self, start: Pose2D, segments: list[Segment]) -> ContactCheck:
         """Contact of the true body over the motion of the step just taken, from ``start``
-        (the pose before the step) under the constant body ``twist`` held for ``control_dt``.
+        (the pose before the step) along the executed ``segments`` (constant body twists held
+        for their durations; one for the whole period without command latency).
 
         The kinematic robot's body is its prism, moved exactly on SE(2). Conservative
         advancement: at a pose with clearance ``c`` no point of the prism can reach an obstacle
-        before it has moved ``c``, and no point moves faster than ``|v| + |omega| r`` (``r`` the
-        prism's circumradius), so the next pose checked is ``c / (|v| + |omega| r)`` later (at
-        least ``CONTACT_TOLERANCE`` worth of motion). Hence a contact deeper than
+        before the gap has closed by ``c``, and no point moves faster than ``|v| + |omega| r``
+        (``r`` the prism's circumradius) while no mover moves faster than its speed bound, so
+        the next pose checked is ``c / (|v| + |omega| r + v_mover)`` later (at least
+        ``CONTACT_TOLERANCE`` worth of motion). Hence a contact deeper than
         :data:`CONTACT_TOLERANCE` at any instant of the step is found, at any control rate; in
-        the open it costs the one query at the end pose that an end-pose check costs.
+        the open it costs the one query at the end pose that an end-pose check costs. A contact
+        with a mover is the robot's fault when the robot moves at that instant.
         """
         scene, radius = self._scene, self.robot.radius
-        speed = float(np.hypot(twist[0], twist[1]) + abs(twist[2]) * self._prism_radius)
+        mover_speed = self._movers.max_speed if self._movers is not None else 0.0
         c = self._clearance
-        lowest, touching, t = c, c <= 0.0, 0.0
-        if speed > 0.0:
-            while True:
+        lowest, touching, t0 = c, c <= 0.0, self.time - self.control_dt
+        mover_touch = at_fault = mover_fault = False
+        lowest_mover = math.inf
+        pose, elapsed = start, 0.0
+        for twist, duration in segments:
+            own = float(np.hypot(twist[0], twist[1]) + abs(twist[2]) * self._prism_radius)
+            speed, moving = own + mover_speed, own > MOVING_SPEED
+            t = 0.0
+            while speed > 0.0:
                 t += max(c, CONTACT_TOLERANCE) / speed
-                if t >= self.control_dt:
+                if t >= duration:
                     break
-                pose = start.compose(se2_exp(twist, t))
-                scene.set_robot_pose(pose)
-                c = scene.clearance(pose, radius)
-                lowest = min(lowest, c)
+                at = pose.compose(se2_exp(twist, t))
+                scene.set_robot_pose(at)
+                c_static = scene.clearance(at, radius)
+                c_mover = self._mover_clearance(at, t0 + elapsed + t)
+                c = min(c_static, c_mover)
+                lowest, lowest_mover = min(lowest, c), min(lowest_mover, c_mover)
                 touching = touching or c <= 0.0
+                mover_touch = mover_touch or c_mover <= 0.0
+                mover_fault = mover_fault or (moving and c_mover <= 0.0)
+                at_fault = at_fault or c_static <= 0.0
+            pose = pose.compose(se2_exp(twist, duration))
+            elapsed += duration
         scene.set_robot_pose(self.pose)
-        end = scene.clearance(self.pose, radius)
-        lowest = min(lowest, end)
+        end_static = scene.clearance(self.pose, radius)
+        end_mover = self._mover_clearance(self.pose, self.time)
+        end = min(end_static, end_mover)
+        moving_now = bool(segments) and float(np.abs(segments[-1][0]).max()) > MOVING_SPEED
+        end_mover_fault = moving_now and end_mover <= 0.0
+        end_fault = end_static <= 0.0 or end_mover_fault
+        mover_fault = mover_fault or end_mover_fault
+        lowest, lowest_mover = min(lowest, end), min(lowest_mover, end_mover)
         touching = touching or end <= 0.0
         self._clearance = end
-        return ContactCheck(lowest, touching, end, lowest, touching, end <= 0.0)
+        return ContactCheck(
+            lowest,
+            touching,
+            end,
+            lowest,
+            touching,
+            end <= 0.0,
+            mover_clearance=lowest_mover,
+            mover_touching=mover_touch or end_mover <= 0.0,
+            at_fault_touching=at_fault or end_fault or mover_fault,
+            at_fault_end_touching=end_fault,
+            at_fault_mover_touching=mover_fault,
+            at_fault_mover_end_touching=end_mover_fault,
+        )
+
+    def _mover_clearance(self, pose: Pose2D, t: float) -> float:
+        """Distance from the footprint at ``pose`` to the nearest mover at time ``t`` (inf without)."""
+        if self._movers is None:
+            return math.inf
+        state = self._movers.state(max(t, 0.0))
+        return float(polygon_circle_distance(pose.transform(self._footprint), state[:, :2], state[:, 2]).min())
 
     def _judge_contact_at_rest(self) -> ContactCheck:
         """Contact of the true body where it stands now (``reset``)."""
-        c = self._scene.clearance(self.pose, self.robot.radius)
+        c_static = self._scene.clearance(self.pose, self.robot.radius)
+        c_mover = self._mover_clearance(self.pose, self.time)
+        c = min(c_static, c_mover)
         self._clearance = c
-        return ContactCheck(c, c <= 0.0, c, c, c <= 0.0, c <= 0.0)
+        return ContactCheck(
+            c, c <= 0.0, c, c, c <= 0.0, c <= 0.0, c_mover, c_mover <= 0.0, c_static <= 0.0, c_static <= 0.0
+        )
+
+    @property
+    def command_time(self) -> float:
+        """Seconds from the moment a command is given to the end of the motion it must keep safe:
+        the command latency plus the certified horizon (``command_horizon`` where the robot has
+        one, else one control period)."""
+        return self.faults.command_latency + max(float(getattr(self, "command_horizon", 0.0)), self.control_dt)
+
+    def _check_mover_speed(self) -> None:
+        """Reject a mover speed the stack cannot certify against; warn where it is legitimate but
+        the guarantee is only passive."""
+        if not self.n_movers:
+            return
+        f = self.faults
+        # Between the newest scan's moment and the end of the command chosen on it.
+        exposure = f.scan_latency + f.scan_period(self.control_dt) + self.command_time
+        reach = self.mover_speed * exposure
+        if reach > MAX_MOVER_INFLATION:
+            raise ConfigError(
+                f"mover_speed = {self.mover_speed:g} m/s: a mover covers {reach:.2f} m between a scan and the end "
+                f"of the command chosen on it ({exposure:.3f} s of scan latency, scan period, command latency and "
+                f"horizon), more than the {MAX_MOVER_INFLATION} m the obstacle memory allows; the robot could never "
+                "certify a motion. Lower mover_speed or the latencies, or raise the scan rate."
+            )
+        if self.mover_speed > self.v_max and not getattr(type(self), "_warned_fast_movers", False):
+            type(self)._warned_fast_movers = True  # once per class: not at every env of a sweep
+            logger.warning(
+                "mover_speed %.2f m/s is above the robot's v_max %.2f m/s: movers can catch the robot. What is "
+                "guaranteed is passive safety (no contact while the robot moves), not that none walks into it.",
+                self.mover_speed,
+                self.v_max,
+            )
 
     def _failed(self) -> bool:
         """An episode-ending failure of the robot itself (a fall); never for kinematic robots."""
@@ -317,12 +469,16 @@ class PlanarNavEnv(gym.Env):
         world = self._make_world(self.np_random)
         if world is not self._built_world:
             self._scene.build(world.map, self.robot)
+            self._scene_generation = getattr(self, "_scene_generation", 0) + 1  # bodies were cleared
             self._on_build()
             self._built_world = world
             self._renderer = None
         world = self._with_options(world, options)
         self.world = world
+        self.time = 0.0
+        self._start_movers(world)
         self.pose = self._place_robot(world.start)
+        self.odom_pose = self.pose  # odometry starts at the true start pose
         t0 = time.perf_counter()
         contact = self._judge_contact_at_rest()
         t_collision = time.perf_counter() - t0
@@ -334,11 +490,18 @@ class PlanarNavEnv(gym.Env):
         self.twist = np.zeros(3)
         self.collisions = 0
         self.footprint_collisions = 0
+        self.at_fault_collisions = 0
+        self.mover_collisions = 0
         self._in_contact = contact.end_touching
         self._footprint_in_contact = contact.footprint_end_touching
+        self._at_fault_in_contact = contact.at_fault_end_touching
         self.steps = 0
         self.trajectory = [self.pose.translation]
         self._extractor.reset()
+        self._memory.reset()
+        self._scans.reset()
+        self._commands.reset()
+        self._scan: LidarScan | None = None  # the last scan delivered
         self._planner = LocalPlanner(
             world.path,
             world.goal,
@@ -353,11 +516,29 @@ class PlanarNavEnv(gym.Env):
         self._progress = self._planner.progress(self.pose.translation)
         obs, info = self._sense(
             contact=contact,
-            onsets=(False, False),
+            onsets=(False, False, False, False),
             terms=dict.fromkeys(("progress", "collision", "time", "goal"), 0.0),
             t_collision=t_collision,
         )
         return obs, info
+
+    def _start_movers(self, world: World) -> None:
+        """Draw the movers' paths for this episode and create their bodies (after a build)."""
+        if not self.n_movers:
+            return
+        keep_out = [(world.start.x, world.start.y, self._prism_radius + 1.0)]
+        self._movers = Movers(
+            world.map,
+            self.n_movers,
+            self.mover_speed,
+            radius=self.mover_radius,
+            keep_out=keep_out,
+            rng=self.np_random,
+        )
+        if self._mover_bodies is None or self._mover_bodies_built != self._scene_generation:
+            self._mover_bodies = MoverBodies(self._scene.client, self.n_movers, self.mover_radius, gui=self._scene.gui)
+            self._mover_bodies_built = self._scene_generation
+        self._mover_bodies.set_positions(self._movers.positions(0.0))
 
     def set_reference(self, reference: Pose2D | None) -> None:
         """Use ``reference`` (world frame) as ``info["reference"]`` from the next observation on.
@@ -399,21 +580,32 @@ class PlanarNavEnv(gym.Env):
         a = np.clip(a, self.action_space.low, self.action_space.high)
         self.twist = a
         start = self.pose
-        self.pose = self._advance(a)
+        # What the robot really does this period: the command in flight first (command
+        # latency), each piece off by the twist error.
+        segments = self._commands.segments(self.time, a, self.control_dt)
+        segments = scale_segments(segments, self.faults.twist_error, self.np_random)
+        self.pose = self._advance(segments)
+        self.time += self.control_dt
         self.steps += 1
         self.trajectory.append(self.pose.translation)
+        self._update_odometry(start)
 
         # Contact onsets: a contact during this step's motion that did not carry over from the
         # end of the previous step. Judged on the true body; the footprint prism's separately.
         t0 = time.perf_counter()
-        contact = self._judge_contact(start, a)
+        contact = self._judge_contact(start, segments)
         t_collision = time.perf_counter() - t0
         onset = contact.touching and not self._in_contact
         footprint_onset = contact.footprint_touching and not self._footprint_in_contact
+        at_fault_onset = contact.at_fault_touching and not self._at_fault_in_contact
+        mover_onset = onset and contact.mover_touching
         self._in_contact = contact.end_touching
         self._footprint_in_contact = contact.footprint_end_touching
+        self._at_fault_in_contact = contact.at_fault_end_touching
         self.collisions += int(onset)
         self.footprint_collisions += int(footprint_onset)
+        self.at_fault_collisions += int(at_fault_onset)
+        self.mover_collisions += int(mover_onset)
 
         progress = self._planner.progress(self.pose.translation)
         reached = self._goal_reached()
@@ -426,12 +618,39 @@ class PlanarNavEnv(gym.Env):
         }
         self._progress = progress
         obs, info = self._sense(
-            contact=contact, onsets=(onset, footprint_onset), terms=terms, t_collision=t_collision, reached=reached
+            contact=contact,
+            onsets=(onset, footprint_onset, at_fault_onset, mover_onset),
+            terms=terms,
+            t_collision=t_collision,
+            reached=reached,
         )
         terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
             self.render()
         return obs, float(sum(terms.values())), terminated, False, info
+
+    def _receive_scans(self) -> None:
+        """Take the scan due now (from the true pose, the movers where they are now), corrupt it
+        as the faults say, and fuse every scan that has arrived by now into the obstacle memory."""
+        if self._scans.due(self.time):
+            if self._mover_bodies is not None:
+                self._mover_bodies.set_positions(self._movers.positions(self.time))
+            scan = self._lidar.scan(self.pose, self.np_random)
+            scan = corrupt_scan(scan, self.faults, self.np_random, self.lidar_range, self._prism_radius)
+            self._scans.push(self.time, self.odom_pose, self._memory.drift, scan)
+        for pending in self._scans.deliver(self.time):
+            if not self.obstacle_memory:
+                self._memory.forget_points()  # single-scan perception: the newest scan alone
+            self._memory.add_scan(pending.scan, pending.odom_pose, pending.taken, pending.drift)
+            self._scan, self._scan_taken = pending.scan, pending.taken
+
+    def _update_odometry(self, start: Pose2D) -> None:
+        """Integrate this step's measured motion into the believed pose (``odometry_noise``)."""
+        true_step = se2_log(self.pose.relative_to(start))
+        e = self.faults.odometry_noise
+        measured = true_step * (1.0 + self.np_random.uniform(-e, e, 3)) if e > 0.0 else true_step
+        self.odom_pose = self.odom_pose.compose(se2_exp(measured, 1.0))
+        self._memory.add_motion(measured)
 
     def render(self):
         if self.render_mode is None:
@@ -459,16 +678,17 @@ class PlanarNavEnv(gym.Env):
         self,
         *,
         contact: ContactCheck,
-        onsets: tuple[bool, bool],
+        onsets: tuple[bool, bool, bool, bool],
         terms: dict,
         t_collision: float,
         reached: bool | None = None,
     ):
         t0 = time.perf_counter()
-        scan = self._lidar.scan(self.pose, self.np_random)
+        self._receive_scans()
+        fused = self._memory.query(self.odom_pose, self.time, self.time + self.command_time)
         t1 = time.perf_counter()
         if self.uses_planner:
-            local = self._planner.update(self.pose, self.pose.transform(scan.points), self._progress)
+            local = self._planner.update(self.odom_pose, self.odom_pose.transform(fused.points), self._progress)
             reference_world, local_path = local.reference, local.path
         else:
             reference_world, local_path = self.world.goal, self.world.path
@@ -476,15 +696,23 @@ class PlanarNavEnv(gym.Env):
         if self._external_reference is not None:
             reference_world = self._external_reference
         t2 = time.perf_counter()
-        reference = reference_world.relative_to(self.pose)
+        # The robot knows its pose from odometry only: references are relative to that.
+        reference = reference_world.relative_to(self.odom_pose)
         region: FreeRegion = self._extractor.extract(
-            scan.points, reference.translation, scan.hit_ranges, world_pose=self.pose
+            fused.points,
+            reference.translation,
+            fused.ranges,
+            world_pose=self.odom_pose,
+            inflation=fused.inflation,
+            unseen=fused.unseen,
+            reuse_last_valid=self.assumed_mover_speed == 0.0,
         )
         t3 = time.perf_counter()
-        goal = self.world.goal.relative_to(self.pose)
+        goal = self.world.goal.relative_to(self.odom_pose)
+        ranges = self._scan.ranges if self._scan is not None else np.full(self._lidar.n_beams, self.lidar_range)
         obs = np.concatenate(
             [
-                scan.ranges,
+                ranges,
                 [reference.x, reference.y, math.cos(reference.yaw), math.sin(reference.yaw)],
                 [goal.x, goal.y, math.cos(goal.yaw), math.sin(goal.yaw)],
                 self.twist,
@@ -501,8 +729,17 @@ class PlanarNavEnv(gym.Env):
             "free_region": region.region,
             "free_region_status": region.status,
             "local_path": np.array(local_path),  # a copy: infos must not share mutable data
+            "odometry_pose": self.odom_pose,
             "collision": bool(onsets[0]),
             "collisions": self.collisions,
+            "at_fault_collision": bool(onsets[2]),
+            "at_fault_collisions": self.at_fault_collisions,
+            "mover_collision": bool(onsets[3]),
+            "mover_collisions": self.mover_collisions,
+            "movers": self._movers.state(self.time) if self._movers is not None else np.zeros((0, 5)),
+            "commands_in_flight": self._commands.in_flight(self.time),
+            "scan_age": self.time - self._scan_taken if self._scan is not None else math.inf,
+            "memory_points": len(fused.points),
             "clearance": float(contact.clearance),
             "penetration": float(contact.penetration),
             "footprint_collision": bool(onsets[1]),

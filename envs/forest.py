@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
 from sos_safety import Shape
 
-from .base import PlanarNavEnv
+from .base import MOVER_RADIUS, MOVER_SPEED, PlanarNavEnv
+from .faults import Faults
 from .worlds import World, check_forest_options, forest_world
 
 
@@ -75,7 +77,21 @@ class ForestEnv(PlanarNavEnv):
     body itself; the A1 has legs outside it), ``progress``,
     ``distance_to_goal``, ``reward_terms``, ``timings`` (seconds: lidar, planning, free_region,
     collision), ``is_success``, ``replanned``, ``stalled``, ``planner_reference`` (the local
-    planner's reference, world frame). ``reset()`` returns the same keys.
+    planner's reference, world frame), ``odometry_pose`` (the pose the robot believes, from its
+    odometry; ``reference``, ``goal`` and ``free_region`` are relative to it), ``at_fault_collision``,
+    ``at_fault_collisions`` (contacts with static obstacles, and with movers while the robot moves),
+    ``mover_collision``, ``mover_collisions``, ``movers`` (``(N, 5)``: x, y, radius, vx, vy),
+    ``commands_in_flight`` (the ``(twist, seconds)`` pieces still to execute before a command
+    given now takes effect), ``scan_age`` (s since the newest scan used was taken) and
+    ``memory_points``. ``reset()`` returns the same keys.
+
+    ## Faults and moving obstacles
+    See :mod:`envs.faults`. The lidar is cast from the true pose with the movers where they are;
+    the scan the robot gets is corrupted, late and sparse as declared and fused into the obstacle
+    memory (:mod:`envs.obstacle_memory`), which builds the free region with the room each point
+    needs until the end of the command being chosen (``command_latency`` plus one control
+    period). The twist executes late and off as declared; contacts are judged along the motion
+    actually executed.
 
     ## External references and reset options
     ``env.unwrapped.set_reference(pose_world)`` makes ``pose_world`` the reference (and the free
@@ -102,6 +118,9 @@ class ForestEnv(PlanarNavEnv):
     | ``density`` | (0.1, 0.6) | trees per m^2 at the start and the goal end |
     | ``tree_radius`` | (0.1, 0.25) | range of trunk radii, m |
     | ``min_gap`` | 0.4 | narrowest passage between obstacles, m |
+    | ``faults`` | None | a dict or :class:`envs.Faults`: sensor, timing, actuation faults |
+    | ``movers``, ``mover_speed``, ``mover_radius`` | 0, 0.8, 0.25 | people walking random paths (:mod:`envs.movers`) |
+    | ``obstacle_memory``, ``memory_age`` | True, 2.0 | fuse recent scans (:mod:`envs.obstacle_memory`), for up to s |
     | ``world_seed`` | None | fix the forest (else drawn from the reset seed) |
     | ``render_mode`` | None | ``"rgb_array"`` (top-down image) or ``"human"`` (PyBullet GUI) |
     """
@@ -127,6 +146,12 @@ class ForestEnv(PlanarNavEnv):
         collision_penalty: float = 10.0,
         time_penalty: float = 0.1,
         goal_bonus: float = 10.0,
+        faults: Faults | Mapping | None = None,
+        movers: int = 0,
+        mover_speed: float = MOVER_SPEED,
+        mover_radius: float = MOVER_RADIUS,
+        obstacle_memory: bool = True,
+        memory_age: float = 2.0,
         length: float = 36.0,
         width: float = 8.0,
         density: tuple[float, float] = (0.1, 0.6),
@@ -154,6 +179,12 @@ class ForestEnv(PlanarNavEnv):
             collision_penalty=collision_penalty,
             time_penalty=time_penalty,
             goal_bonus=goal_bonus,
+            faults=faults,
+            movers=movers,
+            mover_speed=mover_speed,
+            mover_radius=mover_radius,
+            obstacle_memory=obstacle_memory,
+            memory_age=memory_age,
             render_mode=render_mode,
         )
         self._set_world_seed(world_seed)

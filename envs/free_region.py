@@ -237,9 +237,19 @@ class FreeRegionExtractor:
         return float(np.clip(min(t_hit - self.seed_backoff, limit), 0.0, limit))
 
     def build(
-        self, points: np.ndarray, target: np.ndarray, ranges: np.ndarray | None = None
+        self,
+        points: np.ndarray,
+        target: np.ndarray,
+        ranges: np.ndarray | None = None,
+        inflation: np.ndarray | None = None,
+        unseen: float = 0.0,
     ) -> tuple[Polytope, float, int]:
         """The region for obstacle ``points`` (body frame) and the reference position ``target``.
+
+        ``inflation`` (per point, m) and ``unseen`` (m, every face) are extra room that is never
+        capped at the robot's clearance (what may have moved or drifted since a point was seen,
+        :mod:`envs.obstacle_memory`): a face they push into the robot leaves a region that does
+        not contain it, and :meth:`extract` reports that.
 
         Returns ``(region, seed_length, n_points_considered)``. Points inside the footprint (the
         robot overlaps them) cannot be separated and are ignored here; :meth:`extract` reports
@@ -252,6 +262,7 @@ class FreeRegionExtractor:
         if ranges is None:
             ranges = np.hypot(P[:, 0], P[:, 1])
         m_p = self.margin + 0.5 * self.beam_spacing * np.asarray(ranges, dtype=float).reshape(-1)
+        extra = np.zeros(len(P)) if inflation is None else np.asarray(inflation, dtype=float).reshape(-1)
         t = self.sweep_length(P, d, min(r, self.seed_length))
         S = _sweep_polygon(self.V, self._E, d, t) if t > 1e-9 else self.V
 
@@ -261,18 +272,18 @@ class FreeRegionExtractor:
         h_S = (box_dirs @ S.T).max(axis=1)
         reach = np.hypot(max(h_S[0], h_S[1]), max(h_S[2], h_S[3]))
         grow = min(self.box_margin, max((self.max_range - 1e-3 - reach) / math.sqrt(2.0), 0.0))
-        box_b = h_S + grow
+        box_b = h_S + grow - unseen
 
         # Only disks that reach into the box matter.
-        inside_box = np.all(P @ box_dirs.T - m_p[:, None] < box_b[None, :], axis=1)
-        P, m_p = P[inside_box], m_p[inside_box]
+        inside_box = np.all(P @ box_dirs.T - (m_p + extra)[:, None] < box_b[None, :], axis=1)
+        P, m_p, extra = P[inside_box], m_p[inside_box], extra[inside_box]
         in_F = np.all(P @ self.G.T <= self.h[None, :], axis=1)
-        P, m_p = P[~in_F], m_p[~in_F]
+        P, m_p, extra = P[~in_F], m_p[~in_F], extra[~in_F]
         faces_A, faces_b = [box_dirs], [box_b]
         if len(P):
             Q, dist = _project_to_polygon(P, S)
             touching = dist < 1e-9  # on the seed's boundary: no usable normal, treat as overlap
-            P, m_p, Q, dist = P[~touching], m_p[~touching], Q[~touching], dist[~touching]
+            P, m_p, extra, Q, dist = P[~touching], m_p[~touching], extra[~touching], Q[~touching], dist[~touching]
         if len(P):
             N = (P - Q) / dist[:, None]
             proj = np.einsum("ij,ij->i", N, P)
@@ -288,16 +299,18 @@ class FreeRegionExtractor:
                 near = np.einsum("ij,ij->i", P, P) <= (self._reach + m_p.max()) ** 2
                 c = _project_to_polygon(P[near], self.V)[1].min() + self._delta_F if np.any(near) else np.inf
                 m_p = np.where(cut, np.minimum(m_p, max(c, self.noise_floor)), m_p)
-            remaining = np.argsort(dist - m_p)  # disks closest to the seed first
+            reach = m_p + extra  # each disk's full radius
+            remaining = np.argsort(dist - reach)  # disks closest to the seed first
             normals, offsets = [], []
             while remaining.size:
                 i = remaining[0]
                 n = N[i]
-                off = max(proj[i] - m_p[i], h_A[i])  # the shape always stays inside
+                # The margin never cuts the shape; the uncapped extra may (then extract() fails it).
+                off = max(proj[i] - m_p[i], h_A[i]) - extra[i]
                 normals.append(n)
                 offsets.append(off)
                 rest = remaining[1:]
-                remaining = rest[P[rest] @ n - m_p[rest] < off - 1e-12]  # drop disks beyond the face
+                remaining = rest[P[rest] @ n - reach[rest] < off - 1e-12]  # drop disks beyond the face
             faces_A.append(np.array(normals))
             faces_b.append(np.array(offsets))
         A = np.vstack(faces_A)
@@ -311,6 +324,9 @@ class FreeRegionExtractor:
         target: np.ndarray,
         ranges: np.ndarray | None = None,
         world_pose=None,
+        inflation: np.ndarray | None = None,
+        unseen: float = 0.0,
+        reuse_last_valid: bool = True,
     ) -> FreeRegion:
         """Build and check the region; fall back to the last valid one if the check fails.
 
@@ -320,17 +336,24 @@ class FreeRegionExtractor:
             ranges: ``(N,)`` measured ranges of the points (default ``|p|``), for the beam term.
             world_pose: the robot's world :class:`~sos_safety.Pose2D`; needed to keep and reuse
                 the last valid region across steps (without it there is no fallback).
+            inflation, unseen: uncapped extra room per point and on every face, m (see
+                :meth:`build`); ``unseen = inf`` means nothing is known yet: "invalid".
+            reuse_last_valid: fall back to the last valid region (a static world's region stays
+                free; with moving obstacles it does not, and the robot must stop instead).
         """
         t0 = time.perf_counter()
         P = np.asarray(points, dtype=float).reshape(-1, 2)
-        region, seed, n = self.build(P, target, ranges)
+        if not math.isfinite(unseen):
+            stop, stop_margin = self._stop
+            return FreeRegion(stop, "invalid", 0.0, len(P), stop_margin, time.perf_counter() - t0)
+        region, seed, n = self.build(P, target, ranges, inflation, unseen)
         cert = certify(self.robot, region)
         no_point_inside = not np.any(region.contains(P, tol=-1e-9))
         if cert.contained and no_point_inside:
             if world_pose is not None:
                 self._last_valid = (region, world_pose)  # moved into a new frame only when needed
             return FreeRegion(region, "ok", seed, n, cert.margin, time.perf_counter() - t0)
-        if self._last_valid is not None and world_pose is not None:
+        if reuse_last_valid and self._last_valid is not None and world_pose is not None:
             last_region, last_pose = self._last_valid
             last = last_region.transform(world_pose.relative_to(last_pose))
             last_cert = certify(self.robot, last)

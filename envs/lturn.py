@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
 from sos_safety import Shape
 
-from .base import PlanarNavEnv
+from .base import MOVER_RADIUS, MOVER_SPEED, PlanarNavEnv
+from .faults import Faults
 from .worlds import World, lturn_world
 
 
@@ -53,6 +55,12 @@ class LTurnEnv(PlanarNavEnv):
         goal_tolerance: float = 0.2,
         goal_yaw_tolerance: float = 0.35,
         terminate_on_collision: bool = False,
+        faults: Faults | Mapping | None = None,
+        movers: int = 0,
+        mover_speed: float = MOVER_SPEED,
+        mover_radius: float = MOVER_RADIUS,
+        obstacle_memory: bool = True,
+        memory_age: float = 2.0,
         render_mode: str | None = None,
     ):
         super().__init__(
@@ -68,6 +76,12 @@ class LTurnEnv(PlanarNavEnv):
             goal_tolerance=goal_tolerance,
             goal_yaw_tolerance=goal_yaw_tolerance,
             terminate_on_collision=terminate_on_collision,
+            faults=faults,
+            movers=movers,
+            mover_speed=mover_speed,
+            mover_radius=mover_radius,
+            obstacle_memory=obstacle_memory,
+            memory_age=memory_age,
             render_mode=render_mode,
         )
         self._world = lturn_world(corridor_width, first_leg, second_leg)  # validates the options

@@ -9,7 +9,12 @@ Definitions (per run):
   control steps (``info["collisions"]`` at the end; :meth:`envs.base.PlanarNavEnv._judge_contact`);
   ``footprint_collisions`` the same for the footprint prism the controllers certify, and
   ``max_penetration`` the deepest penetration of the true body, m;
-* **success**: the goal was reached (``info["is_success"]``) with zero collisions (and no fall);
+* **at-fault collisions**: contact onsets the robot is responsible for: every contact with a static
+  obstacle, and a contact with a moving obstacle at an instant when the robot was moving
+  (``info["at_fault_collisions"]``); ``mover_collisions`` counts every contact with a mover and
+  ``not_at_fault_collisions`` those where the robot stood still (a person walked into it);
+* **success**: the goal was reached (``info["is_success"]``) with zero at-fault collisions (and
+  no fall); without moving obstacles every collision is at fault;
 * **average speed**: path length over traversing time, m/s; **falls** (legged robots);
 * **eta** ``= D_a / D_s``: driven path length over the straight start-goal distance;
 * **traversing time**: simulated seconds until the goal was reached (or the episode ended);
@@ -44,6 +49,9 @@ class EpisodeRecorder:
     penetrations: list = field(default_factory=list)
     collisions: int = 0
     footprint_collisions: int = 0
+    at_fault_collisions: int = 0
+    mover_collisions: int = 0
+    not_at_fault_collisions: int = 0
     falls: int = 0  # legged robots (info["falls"])
     success: bool = False
     start: np.ndarray | None = None
@@ -76,6 +84,9 @@ class EpisodeRecorder:
             self.solve_times.append(solve_time)
         self.collisions = int(info["collisions"])
         self.footprint_collisions = int(info.get("footprint_collisions", self.collisions))
+        self.at_fault_collisions = int(info.get("at_fault_collisions", self.collisions))
+        self.mover_collisions = int(info.get("mover_collisions", 0))
+        self.not_at_fault_collisions += int(bool(info.get("mover_collision")) and not info.get("at_fault_collision"))
         self.falls = int(info.get("falls", 0))
         self.success = self.success or bool(info.get("is_success", False))
 
@@ -97,7 +108,7 @@ def episode_metrics(record: EpisodeRecorder) -> dict:
     return {
         "tracking_error": float(np.sqrt(np.mean(d**2))) if d.size else float("nan"),
         "collisions": record.collisions,
-        "success": bool(record.success and record.collisions == 0 and record.falls == 0),
+        "success": bool(record.success and record.at_fault_collisions == 0 and record.falls == 0),
         "reached_goal": bool(record.success),
         "eta": driven / straight if straight > 0 else float("nan"),
         "path_length": driven,
@@ -109,5 +120,8 @@ def episode_metrics(record: EpisodeRecorder) -> dict:
         "min_clearance": float(np.min(record.clearances)) if record.clearances else float("nan"),
         "max_penetration": float(np.max(record.penetrations)) if record.penetrations else 0.0,
         "footprint_collisions": record.footprint_collisions,
+        "at_fault_collisions": record.at_fault_collisions,
+        "mover_collisions": record.mover_collisions,
+        "not_at_fault_collisions": record.not_at_fault_collisions,
         "steps": steps,
     }

@@ -83,7 +83,7 @@ def test_the_motion_check_finds_every_contact_deeper_than_the_tolerance():
             depth = max(depth, min(hi - wall_lo, wall_hi - lo))
         u.pose = start.compose(se2_exp(twist, u.control_dt))
         u._scene.set_robot_pose(u.pose)
-        verdict = u._judge_contact(start, twist)
+        verdict = u._judge_contact(start, [(twist, u.control_dt)])
         if depth > CONTACT_TOLERANCE + 1e-4:
             assert verdict.touching, (twist, start, depth)
             touched += 1
