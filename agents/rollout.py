@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from envs.metrics import EpisodeRecorder, episode_metrics
-from sos_safety import Polytope, Shape, certify
+from sos_safety import Polytope, Shape, certify, se2_exp
 from sos_safety.certify import certify_twist
+from sos_safety.wrappers import execution_model_for_env
 
 #: The independent check's own looseness, m: it certifies poses along the step spaced so that the
 #: arc bound between them (:func:`sos_safety.certify.sweep_margin`) is at most this.
@@ -17,9 +19,18 @@ CHECK_RESOLUTION = 1e-6
 #: A command that leaves the free region by more than this (m) is counted apart: it is not the
 #: micrometre arc of a command whose end pose sits on a face.
 VISIBLE_EXCURSION = 1e-3
+#: With execution faults the motion is checked in this many pieces, each against the deviation
+#: bound at its end.
+DEVIATION_PIECES = 8
 
 
-def command_margin(robot: Shape, region: Polytope, twist: np.ndarray, dt: float) -> float:
+def command_margin(
+    robot: Shape,
+    region: Polytope,
+    twist: np.ndarray,
+    dt: float,
+    deviation: Callable[[float], float] | None = None,
+) -> float:
     """The independent geometric check of one executed command, the same for every method.
 
     The smallest distance (m) by which ``robot`` stays inside ``region`` (body frame at the start
@@ -28,15 +39,27 @@ def command_margin(robot: Shape, region: Polytope, twist: np.ndarray, dt: float)
     bound between them is at most :data:`CHECK_RESOLUTION`). Negative: the motion leaves the
     region by at least that much, up to :data:`CHECK_RESOLUTION`. Shares no code with any
     controller's own claim. The zero twist does not move the robot: its margin is the start's.
+
+    With execution faults (:mod:`sos_safety.execution`) the executed motion may be off the
+    commanded one by ``deviation(tau)`` at time ``tau`` of the step (non-decreasing): the start's
+    margin is less ``deviation(0)``, and each of :data:`DEVIATION_PIECES` pieces of the motion
+    less the deviation at the piece's end.
     """
     twist = np.asarray(twist, dtype=float)
-    start = certify(robot, region).margin
+    start = certify(robot, region).margin - (deviation(0.0) if deviation is not None else 0.0)
     if not np.any(twist):
         return float(start)
     wz = abs(float(twist[2]))
     curvature = robot.radius * wz * wz + float(np.hypot(twist[0], twist[1])) * wz
     substeps = 1 if curvature == 0.0 else math.ceil(dt / math.sqrt(2.0 * CHECK_RESOLUTION / curvature))
-    return float(min(start, certify_twist(robot, region, twist, dt, max(1, substeps)).margin))
+    if deviation is None:
+        return float(min(start, certify_twist(robot, region, twist, dt, max(1, substeps)).margin))
+    worst, piece = start, dt / DEVIATION_PIECES
+    for k in range(DEVIATION_PIECES):
+        moved = region.transform(se2_exp(twist, k * piece)) if k else region
+        sweep = certify_twist(robot, moved, twist, piece, max(1, math.ceil(substeps / DEVIATION_PIECES))).margin
+        worst = min(worst, sweep - deviation((k + 1) * piece))
+    return float(worst)
 
 
 def command_certified(robot: Shape, region: Polytope, twist: np.ndarray, dt: float) -> bool:
@@ -81,6 +104,7 @@ def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -
         agent.reset()
     u = env.unwrapped
     low, high = (np.asarray(b, dtype=float) for b in (u.action_space.low, u.action_space.high))
+    execution = execution_model_for_env(env)
     obs, info = env.reset(seed=seed)
     record = EpisodeRecorder(u.control_dt)
     record.add(info)
@@ -92,7 +116,18 @@ def rollout(env, agent, seed: int | None = None, max_steps: int | None = None) -
         action, solution = agent.predict(obs, info)
         executed = np.clip(np.asarray(action, dtype=float), low, high)
         if np.any(executed):
-            margin = command_margin(u.robot, info["free_region"], executed, u.control_dt)
+            region, deviation = info["free_region"], None
+            if not execution.trivial:
+                # Judged where the command takes effect (after the commands in flight) and over
+                # every motion the twist error allows (sos_safety.execution).
+                in_flight = tuple(info.get("commands_in_flight", ()))
+                if in_flight:
+                    region = region.transform(execution.predicted_start(in_flight))
+
+                def deviation(tau, in_flight=in_flight, executed=executed):
+                    return execution.deviation((*in_flight, (executed, tau)), 0.0, 0.0, 0.0)
+
+            margin = command_margin(u.robot, region, executed, u.control_dt, deviation)
             ok = margin >= 0.0
             uncertified += int(not ok)
             visible += int(margin < -VISIBLE_EXCURSION)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 
 from sos_safety import ControllerConfig, SafeTwistController, Shape, Solution
-from sos_safety.wrappers import config_for_env
+from sos_safety.execution import ExecutionModel
+from sos_safety.wrappers import config_for_env, execution_model_for_env
 
 
 def tracker_config(env, **overrides) -> ControllerConfig:
@@ -39,19 +41,30 @@ class SOSTrackerAgent:
     alone. Either way the command is certified.
     """
 
-    def __init__(self, robot: Shape, config: ControllerConfig | None = None):
+    def __init__(self, robot: Shape, config: ControllerConfig | None = None, execution: ExecutionModel | None = None):
         self.controller = SafeTwistController(robot, config)
         cfg = self.controller.config
-        self._without_margin = SafeTwistController(robot, replace(cfg, margin=0.0)) if cfg.margin > 0 else None
+        self.execution = ExecutionModel(body_radius=float(robot.radius)) if execution is None else execution
+        # The margin the twist error needs is never dropped; a sway margin on top of it may be.
+        keep = min(self.execution.motion_margin(cfg.dt, cfg.v_max * math.sqrt(2.0), cfg.omega_max), cfg.margin)
+        self._without_margin = SafeTwistController(robot, replace(cfg, margin=keep)) if cfg.margin > keep else None
 
     @classmethod
     def for_env(cls, env, **overrides) -> SOSTrackerAgent:
-        return cls(env.unwrapped.robot, tracker_config(env, **overrides))
+        """The agent for a sos-nav env: its shape, :func:`tracker_config` and the env's declared
+        command latency and twist error (:func:`sos_safety.wrappers.execution_model_for_env`)."""
+        return cls(env.unwrapped.robot, tracker_config(env, **overrides), execution_model_for_env(env))
 
     def predict(self, obs, info: dict) -> tuple[np.ndarray, Solution]:
-        sol = self.controller.solve(info["reference"], info["free_region"])
+        reference, region = info["reference"], info["free_region"]
+        if not self.execution.trivial:
+            # With latency the command starts where the commands in flight leave the robot; with a
+            # twist error every motion it allows must stay inside (sos_safety.execution).
+            region, start = self.execution.certification_frame(region, info.get("commands_in_flight", ()))
+            reference = reference.relative_to(start)
+        sol = self.controller.solve(reference, region)
         if not sol.found and self._without_margin is not None:
-            plain = self._without_margin.solve(info["reference"], info["free_region"])
+            plain = self._without_margin.solve(reference, region)
             if plain.found:
                 plain.extras["margin_dropped"] = True
                 return plain.twist, plain

@@ -17,6 +17,7 @@ from gymnasium import spaces
 from .action_filter import ActionCertifier, FilterResult
 from .controller import ControllerConfig
 from .exceptions import ConfigError
+from .execution import ExecutionModel
 from .geometry import Polytope, Shape
 
 
@@ -50,7 +51,8 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
     """Controller settings matched to a :class:`SafetyFilterEnv`.
 
     ``dt`` is the env's control period (or its ``command_horizon`` when it has one) and the
-    limits are its action bounds, ``margin`` its ``command_margin`` (0 when it has none)
+    limits are its action bounds, ``margin`` its ``command_margin`` (0 when it has none) plus
+    the clearance its declared twist error needs (:func:`deviation_margin`)
     (``v_max = min(high[0], high[1])``: the program bounds ``|v|`` by a disk inside the box),
     the whole motion over the step is certified (``certify_sweep=True``), ``Q_p = diag(5, 2)``
     as in the paper and ``Q_R = I`` (the paper's 0.1 I lets the rectangle reach narrow gaps
@@ -69,10 +71,34 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
         "Q_p": np.diag([5.0, 2.0]),
         "Q_R": np.eye(4),
         "certify_sweep": True,
-        "margin": float(getattr(u, "command_margin", 0.0)),
+        "margin": float(getattr(u, "command_margin", 0.0)) + deviation_margin(env),
     }
     settings.update(overrides)
     return ControllerConfig(**settings)
+
+
+def deviation_margin(env: gym.Env) -> float:
+    """The clearance from every face that the env's declared twist error needs over the command
+    latency and one certified horizon, at the action box's largest speeds
+    (:meth:`sos_safety.execution.ExecutionModel.motion_margin`); 0 without twist error."""
+    u = env.unwrapped
+    high = np.asarray(u.action_space.high, dtype=float)
+    horizon = max(float(getattr(u, "command_horizon", u.control_dt)), float(u.control_dt))
+    return execution_model_for_env(env).motion_margin(horizon, float(np.hypot(high[0], high[1])), float(high[2]))
+
+
+def execution_model_for_env(env: gym.Env) -> ExecutionModel:
+    """The env's declared execution faults (``env.unwrapped.faults``: ``command_latency`` and
+    ``twist_error``, see :mod:`envs.faults`) as an :class:`~sos_safety.execution.ExecutionModel`
+    for the robot's shape; the trivial model for an env without faults."""
+    u = env.unwrapped
+    faults = getattr(u, "faults", None)
+    radius = float(u.robot.radius)  # bounds |x| over the shape
+    if faults is None:
+        return ExecutionModel(body_radius=radius)
+    return ExecutionModel(
+        command_latency=float(faults.command_latency), twist_error=float(faults.twist_error), body_radius=radius
+    )
 
 
 def _check_protocol(u: object) -> None:
@@ -165,7 +191,9 @@ class SafetyFilter(gym.ActionWrapper):
         self.certifier = ActionCertifier(
             robot, config, pass_through=pass_through, low=self.action_space.low, high=self.action_space.high
         )
+        self.execution = execution_model_for_env(env)
         self._region: Polytope | None = None
+        self._in_flight: tuple = ()
         self.last_result: FilterResult | None = None
         self._counts = {"filter_interventions": 0, "filter_failures": 0, "filter_uncertified": 0}
 
@@ -182,6 +210,7 @@ class SafetyFilter(gym.ActionWrapper):
                 f"{'no such key' if region is None else type(region).__name__}"
             )
         self._region = region
+        self._in_flight = tuple(info.get("commands_in_flight", ()))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
@@ -198,7 +227,12 @@ class SafetyFilter(gym.ActionWrapper):
         """
         if self._region is None:
             raise gym.error.ResetNeeded("call reset() before step(): the filter needs the first free region")
-        result = self.certifier(self._region, action)
+        region = self._region
+        if not self.execution.trivial:
+            # Certify from where the robot will be when the command takes effect, against every
+            # motion the twist error allows (sos_safety.execution).
+            region, _ = self.execution.certification_frame(region, self._in_flight)
+        result = self.certifier(region, action)
         self.last_result = result
         return result.action
 
