@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 
 import numpy as np
 import pybullet as p
@@ -14,7 +15,9 @@ from sos_safety.geometry import wrap_angle
 
 from .a1 import A1Robot, A1State, TwistTrackingController
 from .a1.body import BodyGeometry, link_names, reach_bound
-from .base import ContactCheck, PlanarNavEnv
+from .a1.disturbances import PushSchedule, apply_payload, set_ground_friction
+from .base import MOVER_RADIUS, MOVER_SPEED, ContactCheck, PlanarNavEnv, Segment
+from .faults import Faults
 from .options import check_number
 from .scene import ROBOT_GROUP
 from .worlds import World, indoor_world
@@ -120,6 +123,30 @@ class IndoorA1Env(PlanarNavEnv):
     ``terminate_on_collision``, and at a fall: trunk below ``fall_height`` or ``|roll|`` or
     ``|pitch|`` above ``fall_tilt``. Truncation by the registered ``max_episode_steps`` (120 s).
 
+    ## Faults
+    The legged faults of :class:`envs.Faults` act on the physics (:mod:`envs.a1.disturbances`)
+    and are not announced to the gait controller:
+
+    * ``payload``: kg added to the trunk when the room is built, spread like the trunk's own mass
+      (same centre of mass, moments of inertia scaled). The controller's load estimate
+      (:class:`envs.a1.TwistTrackingController`, "Unknown load") finds it within about a second
+      from the trunk's sag;
+    * ``friction``: the foot-floor friction coefficient: the floor's lateral friction is set so
+      that its product with the toes' (how Bullet combines the two) is ``friction``. The stance
+      force QP keeps every foot force inside a friction pyramid of 0.4;
+    * ``push``: N s, horizontal impulses on the trunk's centre of mass in a uniformly random
+      direction, at exponential intervals of mean ``push_interval`` s, all drawn from
+      ``np_random`` (:class:`envs.a1.disturbances.PushSchedule`), each one physics step's force.
+      Pushes start once the robot walks: never during the stand-up and settle of ``reset``.
+
+    Measured (``scripts/a1_push_displacement.py``, docs/results/a1_push_displacement.md): a
+    3 N s push changes the robot's velocity by 0.24 m/s (0.17 m/s with a 5 kg payload), and the
+    trot, which cannot brake sideways on a diagonal support, catches it only with its next
+    steps: within ``command_horizon`` the trunk's planar pose ends up to 8.1 cm (5.6 cm with
+    5 kg) away from where the unpushed walk takes it. The steps that catch a push also reach
+    further: under pushes every 0.5 s and commands switched at random, a toe reached 2.1 cm
+    ahead of the ``"a1"`` footprint (which covers the unpushed walks with 1.5 cm to spare).
+
     ## Info
     Everything :class:`envs.ForestEnv` reports (contacts as in "Contacts" above), plus
     ``body_contact_links``, ``fell`` (this step), ``falls`` (0 or 1),
@@ -127,7 +154,8 @@ class IndoorA1Env(PlanarNavEnv):
     velocity in the heading frame and yaw rate, averaged over the control period) and
     ``sim_time`` (s since the episode began walking) and ``motion_error`` (m: distance between the
     pose the commanded twist would reach and the pose walked, plus the footprint radius times the
-    heading difference; the deviation that the free region's margin has to absorb).
+    heading difference; the deviation that the free region's margin has to absorb) and ``pushes``
+    (the ``push`` faults delivered so far this episode; see "Faults").
 
     ## Arguments
     Those of :class:`envs.ForestEnv` except the forest's, plus:
@@ -144,7 +172,11 @@ class IndoorA1Env(PlanarNavEnv):
     |  |  | ``SOSTrackerAgent``: the walking robot's braking time, see below) |
     | ``command_margin`` | 0.025 | m commands keep from every region face (the trot's sway, see below) |
     | ``world_seed`` | None | fix the room (else drawn from the reset seed) |
+    | ``faults`` | None | :class:`envs.Faults` or a dict; besides the sensor and actuation faults, |
+    |  |  | the legged ``push``, ``push_interval``, ``payload``, ``friction`` (see "Faults") |
     """
+
+    legged = True
 
     def __init__(
         self,
@@ -168,6 +200,12 @@ class IndoorA1Env(PlanarNavEnv):
         collision_penalty: float = 10.0,
         time_penalty: float = 0.1,
         goal_bonus: float = 10.0,
+        faults: Faults | Mapping | None = None,
+        movers: int = 0,
+        mover_speed: float = MOVER_SPEED,
+        mover_radius: float = MOVER_RADIUS,
+        obstacle_memory: bool = True,
+        memory_age: float = 2.0,
         length: float = 12.0,
         width: float = 3.0,
         n_obstacles: tuple[int, int] = (6, 10),
@@ -205,6 +243,12 @@ class IndoorA1Env(PlanarNavEnv):
             collision_penalty=collision_penalty,
             time_penalty=time_penalty,
             goal_bonus=goal_bonus,
+            faults=faults,
+            movers=movers,
+            mover_speed=mover_speed,
+            mover_radius=mover_radius,
+            obstacle_memory=obstacle_memory,
+            memory_age=memory_age,
             render_mode=render_mode,
         )
         self._set_world_seed(world_seed)
@@ -218,6 +262,7 @@ class IndoorA1Env(PlanarNavEnv):
             raise ConfigError(
                 f"command_horizon must be at least control_dt = {self.control_dt} s, got {command_horizon}"
             )
+        self._check_mover_speed()  # again, now with the walking robot's horizon
         self._room_options = {
             "length": length,
             "width": width,
@@ -264,6 +309,13 @@ class IndoorA1Env(PlanarNavEnv):
             # The footprint prism is collision geometry for the checks only: never a contact.
             p.setCollisionFilterPair(self.a1.body, self._scene.robot_id, link, -1, 0, physicsClientId=c)
         self.gait = TwistTrackingController(self.a1, dt=self.physics_dt)
+        # The legged faults (class docs, "Faults"): the controller keeps the URDF mass model.
+        faults = self.faults
+        apply_payload(c, self.a1.body, faults.payload)
+        if faults.friction is not None:
+            set_ground_friction(c, self.floor_id, self.a1.body, faults.friction, self.a1.toe_link_ids)
+        self._push_schedule = PushSchedule(faults.push, faults.push_interval)
+        self._pushing, self._push_time = False, 0.0
 
     def _place_robot(self, start: Pose2D) -> Pose2D:
         self.a1.reset(position=(start.x, start.y), yaw=start.yaw)
@@ -272,6 +324,8 @@ class IndoorA1Env(PlanarNavEnv):
         self.falls, self._fell, self.sim_time = 0, False, 0.0
         self._measured = np.zeros(3)
         self._motion_error = 0.0
+        self._pushing, self._push_time = False, 0.0  # no push before the robot stands and settles
+        self._push_schedule.reset(self.np_random)  # draws nothing without pushes
         t = 0.0
         while self.gait.standing_up and t < STAND_UP_TIMEOUT:
             self._physics_step()
@@ -284,17 +338,24 @@ class IndoorA1Env(PlanarNavEnv):
             self._fell, self.falls = True, 1
         pose = self._trunk_pose(self._state)
         self._scene.set_robot_pose(pose)  # the footprint prism: collision geometry, not the A1
+        self._pushing = True  # every later physics step is a walking one (_advance)
         return pose
 
-    def _advance(self, action: np.ndarray) -> Pose2D:
+    def _advance(self, segments: list[Segment]) -> Pose2D:
         self._step_min_distance, self._step_contact_links = math.inf, set()
         if self.falls:  # down since reset: nothing to walk with
             return self.pose
-        planned = self.pose.compose(se2_exp(action, self.control_dt))
-        self.gait.set_command(*action)
+        planned = self.pose
+        for twist, duration in segments:
+            planned = planned.compose(se2_exp(twist, duration))
+        # The gait's command changes at the physics step where each piece begins.
+        switches = np.round(np.cumsum([0.0] + [d for _, d in segments[:-1]]) / self.physics_dt).astype(int)
+        commands = {int(k): twist for k, (twist, _) in zip(switches, segments, strict=True)}
         measured = np.zeros(3)
         self._watch_contacts = True
-        for _ in range(self.substeps):
+        for k in range(self.substeps):
+            if k in commands:
+                self.gait.set_command(*commands[k])
             self._physics_step()
             st = self.a1.read_state()
             measured += (st.velocity_yaw[0], st.velocity_yaw[1], st.omega_world[2])
@@ -312,24 +373,30 @@ class IndoorA1Env(PlanarNavEnv):
         )
         return pose
 
-    def _judge_contact(self, start: Pose2D, twist: np.ndarray) -> ContactCheck:
+    def _judge_contact(self, start: Pose2D, segments: list[Segment]) -> ContactCheck:
         """The A1's links against the obstacles over the control period just walked, and the
         footprint prism along the walked planar motion (class docs, "Contacts")."""
         # The footprint moves with the trunk, not with the command: advance it on the SE(2) motion
-        # that joins the walked start and end poses in one control period.
+        # that joins the walked start and end poses in one control period. (Movers are judged on
+        # the footprint, which covers every link; a mover contact is at fault when the trunk moves.)
         walked = se2_log(self.pose.relative_to(start)) / self.control_dt
-        footprint = super()._judge_contact(start, walked)
+        footprint = super()._judge_contact(start, [(walked, self.control_dt)])
         end, end_links = self._body_end_clearance()
         lowest = min(self._body_clearance, self._step_min_distance, end)
         self._body_clearance = end
         self._contact_links = self._names(self._step_contact_links | end_links)
+        end_mover = self._mover_clearance(self.pose, self.time)
         return ContactCheck(
-            lowest,
-            lowest <= 0.0,
-            end,
+            min(lowest, footprint.mover_clearance),
+            lowest <= 0.0 or footprint.mover_touching,
+            min(end, end_mover),
             footprint.footprint_clearance,
             footprint.footprint_touching,
             footprint.footprint_end_touching,
+            mover_clearance=footprint.mover_clearance,
+            mover_touching=footprint.mover_touching,
+            at_fault_touching=lowest <= 0.0 or footprint.at_fault_mover_touching,
+            at_fault_end_touching=end <= 0.0 or footprint.at_fault_mover_end_touching,
         )
 
     def _judge_contact_at_rest(self) -> ContactCheck:
@@ -345,6 +412,8 @@ class IndoorA1Env(PlanarNavEnv):
             footprint.footprint_clearance,
             footprint.footprint_touching,
             footprint.footprint_end_touching,
+            at_fault_touching=end <= 0.0,
+            at_fault_end_touching=end <= 0.0,
         )
 
     def _failed(self) -> bool:
@@ -362,12 +431,19 @@ class IndoorA1Env(PlanarNavEnv):
             "sim_time": self.sim_time,
             "motion_error": self._motion_error,
             "body_contact_links": self._contact_links,
+            "pushes": self._push_schedule.count,
         }
 
     # ------------------------------------------------------------------------------------------
     def _physics_step(self) -> None:
         self.gait.step()
         c = self._scene.client
+        if self._pushing:
+            force = self._push_schedule.due(self._push_time, self.physics_dt)
+            self._push_time += self.physics_dt
+            if force is not None:  # one step's force carrying the impulse; Bullet clears it after the step
+                com = p.getBasePositionAndOrientation(self.a1.body, physicsClientId=c)[0]
+                p.applyExternalForce(self.a1.body, -1, force.tolist(), com, flags=p.WORLD_FRAME, physicsClientId=c)
         p.stepSimulation(physicsClientId=c)
         if self._watch_contacts:
             # The contact manifold Bullet built in this step (on the configuration the step

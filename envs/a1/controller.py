@@ -40,6 +40,15 @@ certified one). The desired yaw ``psi*`` integrates ``wz``
   standing, and the next trot's diagonal support lines pass under the body);
 * ``alpha* = kp_R log(R* R^T) + kd_R ((0, 0, wz) - omega)``.
 
+**Unknown load.** The wrench is computed with a mass estimate ``m^`` that starts at the URDF mass
+``m`` and integrates the height error, ``dm^/dt = k_m (z* - z)`` (``mass_adaptation`` ``k_m`` =
+190 kg/(m s), clamped to ``[m, m + max_payload]``): a payload makes the trunk sag, the estimate
+grows until the height is held again, and the horizontal and vertical feedback keep their designed
+bandwidth (``m^`` scales the whole of ``a*``, ``m^ (a* + g)``). It is an integral term on height, of
+gain ``k_m g / m`` (about 150 s^-3), well inside the stability bound ``kp_z kd_z = 2400`` of the
+height loop; the estimate converges in about a second. The unloaded robot walks and stands some
+5 mm above ``z*``, so the clamp keeps ``m^ = m`` there and its gait is unchanged.
+
 **Command limits.** ``|vx| <= 0.6`` m/s, ``|vy| <= 0.5`` m/s, ``|wz| <= 1.0`` rad/s: beyond them the
 command is clipped (logged once per clipped command). Non-finite commands raise ``ValueError``.
 """
@@ -75,7 +84,11 @@ STAND_THRESHOLD = np.array([0.02, 0.02, 0.05])
 
 @dataclass
 class ControllerGains:
-    """Gains of the body wrench PD (per axis x, y, z; world frame) and of the stand-up PD."""
+    """Gains of the body wrench PD (per axis x, y, z; world frame) and of the stand-up PD.
+
+    ``mass_adaptation`` (kg / (m s)) and ``max_payload`` (kg): the rate at which the mass the
+    wrench is computed with grows while the trunk sits below ``body_height``, and how far above
+    the URDF mass it may go (module docs, "Unknown load")."""
 
     body_height: float = 0.26
     kp_pos: np.ndarray = field(default_factory=lambda: np.array([40.0, 40.0, 120.0]))
@@ -87,6 +100,8 @@ class ControllerGains:
     max_integral: float = 0.3
     max_accel: np.ndarray = field(default_factory=lambda: np.array([6.0, 6.0, 15.0]))
     max_yaw_lag: float = 0.2
+    mass_adaptation: float = 190.0
+    max_payload: float = 10.0
     stand_up_kp: float = 120.0
     stand_up_kd: float = 3.0
 
@@ -127,7 +142,7 @@ class TwistTrackingController:
         self.qp = stance_qp or StanceForceQP()
         self.qp_every = int(qp_every)
         self._nominal_trunk = HIP_OFFSETS + np.stack([np.zeros(4), SIDE_SIGN * L_HIP, np.zeros(4)], axis=1)
-        self._clip_warned: tuple | None = None
+        self._clip_warned = False
         # Trunk COM relative to the centre of the feet in the nominal posture (heading axes).
         self._com_offset_xy = robot.com_offset[:2] - self._nominal_trunk[:, :2].mean(axis=0)
         self.reset()
@@ -145,6 +160,7 @@ class TwistTrackingController:
         self._yaw_des = float(state.rpy[2])
         self._forces = np.zeros((4, 3))
         self._vel_integral = np.zeros(2)
+        self._mass_estimate = float(self.robot.mass)
         self._step_count = 0
         self._prev_contacts = np.ones(4, dtype=bool)
         self._swing_start = np.zeros((4, 3))
@@ -162,11 +178,19 @@ class TwistTrackingController:
             bad = [n for n, v in zip(("vx", "vy", "wz"), cmd, strict=True) if not np.isfinite(v)]
             raise ValueError(f"command components {bad} are not finite: {cmd}")
         clipped = np.clip(cmd, -COMMAND_LIMITS, COMMAND_LIMITS)
-        if np.any(clipped != cmd) and self._clip_warned != tuple(cmd):
-            logger.warning("command %s clipped to %s (limits %s)", cmd, clipped, COMMAND_LIMITS)
-            self._clip_warned = tuple(cmd)
+        if np.any(clipped != cmd):
+            # Once per controller: a twist error can push every other command past the limits.
+            log = logger.debug if self._clip_warned else logger.warning
+            log("command %s clipped to %s (limits %s)", cmd, clipped, COMMAND_LIMITS)
+            self._clip_warned = True
         self.command = clipped
         return clipped.copy()
+
+    @property
+    def mass_estimate(self) -> float:
+        """The mass, kg, the body wrench is computed with: the URDF mass plus the load estimated
+        so far (module docs, "Unknown load")."""
+        return self._mass_estimate
 
     @property
     def standing_up(self) -> bool:
@@ -244,6 +268,9 @@ class TwistTrackingController:
             centre = feet_world[:, :2].mean(axis=0)
             self._position_des[:2] = centre + Rz[:2, :2] @ self._com_offset_xy
         self._position_des[2] = g.body_height
+        # Unknown load: a trunk that sits below its height is carrying more than the model's mass.
+        self._mass_estimate += g.mass_adaptation * (g.body_height - st.position[2]) * self.dt
+        self._mass_estimate = min(max(self._mass_estimate, self.robot.mass), self.robot.mass + g.max_payload)
         cd, sd = np.cos(self._yaw_des), np.sin(self._yaw_des)
         R_des = np.array([[cd, -sd, 0.0], [sd, cd, 0.0], [0.0, 0.0, 1.0]])
         # a* = kd (v* - v) + ki int(v* - v): the integral enters as a shift of the velocity target.
@@ -254,7 +281,7 @@ class TwistTrackingController:
         if self._step_count % self.qp_every == 0 or np.any(gait.contacts != self._prev_contacts):
             inertia_world = st.R @ self.robot.inertia_body @ st.R.T
             wrench = desired_wrench(
-                self.robot.mass,
+                self._mass_estimate,
                 inertia_world,
                 st.position,
                 st.velocity_world,

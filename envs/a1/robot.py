@@ -12,8 +12,8 @@ Deliberate dynamics settings (all documented on :class:`A1Robot`):
   control term.
 * ``foot_friction`` (default 1.0): lateral friction of the toe spheres. Bullet combines two bodies'
   friction coefficients by multiplication, so on the default ``plane.urdf`` (friction 1.0) the
-  foot-ground coefficient equals this value. The stance force QP uses a smaller ``mu`` (0.6) as a
-  safety margin.
+  foot-ground coefficient equals this value. The stance force QP uses a much smaller ``mu`` (0.4),
+  20 % below the slipperiest ground of the friction fault (0.5, :mod:`envs.a1.disturbances`).
 * Link linear/angular damping is set to 0: Bullet's default (0.04) is a fictitious air drag that
   would quietly help the controller.
 

@@ -102,7 +102,12 @@ class StanceForceQP:
     """Ground-reaction-force QP (see module docstring).
 
     Args:
-        mu: friction coefficient of the linearised pyramid (use less than the simulated one).
+        mu: friction coefficient of the linearised pyramid (use less than the simulated one). The
+            default 0.4 holds on ground of friction 0.5 (IndoorA1-v0's friction fault): with
+            0.6, under strong pushes, the QP asked feet on such ground for more than they could
+            hold, they slid and the trunk rolled over. On the default ground (1.0) it only binds
+            at the largest accelerations (docs/results/a1_footprint_coverage.md changed only on
+            the combined and switched commands).
         f_min, f_max: bounds on the normal force of a stance foot, N (``0 <= f_min < f_max``).
         weights: the 6 diagonal entries of ``S`` (force x, y, z; moment x, y, z). The default
             weighs the moments heavily: on a trot's diagonal support, a QP that trades roll/pitch
@@ -113,7 +118,7 @@ class StanceForceQP:
 
     def __init__(
         self,
-        mu: float = 0.6,
+        mu: float = 0.4,
         f_min: float = 5.0,
         f_max: float = 160.0,
         weights=(1.0, 1.0, 1.0, 300.0, 300.0, 50.0),
