@@ -128,6 +128,57 @@ PARTS: tuple[Part, ...] = (
         ("bench_filter.md",),
         0.5,
     ),
+    *(
+        Part(
+            f"stress_{name}",
+            what,
+            (
+                "sos-nav", "stress", "--scenarios", scenarios, "--methods", "sos,rmp_aggressive,cbf", "--seeds", seeds,
+                "--workers", "2", "--out", "{out}/stress", "--name", f"acceptance_{name}", "--no-progress",
+            ),  # fmt: skip
+            tuple(f"stress/acceptance_{name}{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
+            minutes,
+        )
+        for name, what, scenarios, seeds, minutes in (
+            (
+                "faults",
+                "faults: forest seeds 0-9, the six acceptance settings, ours beside RMP and the circle CBF",
+                "beam_dropout=0.6,scan_blackout=0.2,scan_latency=0.1+scan_rate=10,command_latency=0.06,"
+                "twist_error=0.15,combined",
+                "0-9",
+                25,
+            ),
+            ("forest_movers", "10 movers at 0.8 m/s in 30 forests", "forest_movers", "0-29", 25),
+            ("crowd", "SOSNav/Crowd-v0, 20 plazas", "crowd", "0-19", 10),
+        )
+    ),
+    Part(
+        "stress_a1",
+        "the A1 with 3 N s pushes every 2 s, 5 kg payload and friction 0.5, rooms 0-9",
+        (
+            "sos-nav", "stress", "--scenarios", "a1_disturbed", "--methods", "sos", "--seeds", "0-9",
+            "--workers", "2", "--out", "{out}/stress", "--name", "acceptance_a1", "--no-progress",
+        ),  # fmt: skip
+        tuple(f"stress/acceptance_a1{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
+        5,
+    ),
+    Part(
+        "stress_matrix",
+        "the whole fault matrix (every fault at two levels, combined, movers), two seeds, three methods",
+        (
+            "sos-nav", "stress", "--scenarios", "all", "--methods", "sos,rmp_aggressive,cbf", "--seeds", "0-1",
+            "--workers", "2", "--out", "{out}/stress", "--name", "matrix", "--no-progress",
+        ),  # fmt: skip
+        tuple(f"stress/matrix{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
+        25,
+    ),
+    Part(
+        "a1_push",
+        "how far a 3 N s push moves the walking A1 within the command horizon",
+        ("scripts/a1_push_displacement.py", "--out", "{out}"),
+        ("a1_push_displacement.md",),
+        2,
+    ),
     Part(
         "ppo",
         "PPO with and without the filter (both arms in parallel)",

@@ -7,6 +7,7 @@
     sos-nav track --trajectory examples/forest_seed3_planned.csv --world forest --seed 3
     sos-nav track --trajectory path.csv --map grid.png --resolution 0.05   # a user's own map
     sos-nav train --algo ppo --filter              # PPO with the safety filter (sos_nav.train)
+    sos-nav stress --scenarios sensor,combined --seeds 0-9 --workers 2   # the fault matrix (sos_nav.stress)
 
 Each command shows a progress bar, prints its tables and ends with the report's path.
 """
@@ -18,7 +19,7 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from . import experiments
+from . import experiments, stress
 from .evaluation import BACKENDS, METHODS, parse_env_args
 
 PROG = "sos-nav"
@@ -28,14 +29,14 @@ def _csv_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-def _common(p: argparse.ArgumentParser, methods: str, workers: int, out_name: str) -> None:
+def _common(p: argparse.ArgumentParser, methods: str, workers: int, out_name: str, out: str = "results") -> None:
     p.add_argument(
         "--methods", default=methods, help=f"comma-separated, from {', '.join(METHODS)} (default: {methods})"
     )
     p.add_argument("--workers", type=int, default=workers, help=f"parallel runs (default: {workers})")
     p.add_argument("--backend", choices=BACKENDS, default="process", help="process pool here, or Ray tasks")
     p.add_argument("--env-arg", action="append", default=[], metavar="KEY=VALUE", help="env option (JSON value)")
-    p.add_argument("--out", default="results", help="report folder (default: results)")
+    p.add_argument("--out", default=out, help=f"report folder (default: {out})")
     p.add_argument("--name", default=out_name, help=f"report file stem (default: {out_name})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -43,7 +44,7 @@ def _common(p: argparse.ArgumentParser, methods: str, workers: int, out_name: st
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,track,train}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,track,stress,train}")
 
     p = sub.add_parser("lturn", help="Table I: solve times of the paper's four shapes and the rectangle in the L-turn")
     p.add_argument("--robots", default=",".join(experiments.LTURN_ROBOTS), help="comma-separated shape names")
@@ -85,6 +86,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(sub_parser=p)
 
+    p = sub.add_parser("stress", help="the fault matrix: every method under sensor, timing, actuation faults, movers")
+    p.add_argument(
+        "--scenarios",
+        default="all",
+        help="comma-separated scenario names (beam_dropout=0.6, combined, crowd, ...), groups (nominal, sensor, "
+        "timing, actuation, combined, movers), a fault's name (both levels), faults, acceptance or all (default: all)",
+    )
+    p.add_argument("--seeds", default="0-9", help="a count (10), a range (0-9) or a list (0,3,7-9) (default: 0-9)")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
+    p.add_argument("--list", action="store_true", help="list the scenarios and selections, run nothing")
+    _common(p, ",".join(stress.DEFAULT_METHODS), 2, "stress", out="results/stress")
+    p.set_defaults(sub_parser=p)
+
     sub.add_parser(
         "train",
         help="stable-baselines3 PPO/SAC with and without the filter (sos-nav train --help)",
@@ -108,6 +122,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub_parser = args.sub_parser
     if args.command == "track":
         return _track(args, argv)
+    if args.command == "stress" and args.list:
+        return _list_scenarios()
     methods = _csv_list(args.methods)
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
@@ -127,6 +143,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         common["env_kwargs"] = parse_env_args(args.env_arg)
     except ValueError as err:
         sub_parser.error(str(err))
+    if args.command == "stress":
+        return _stress(args, common)
     try:
         if args.command == "lturn":
             from envs.robots import ROBOT_NAMES
@@ -158,6 +176,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     body = report.text.split("\n## Every run")[0]
     print(body)
     print(f"report: {report.markdown} (and {report.csv.name}, {report.figure.name})")
+    return 0
+
+
+def _list_scenarios() -> int:
+    print(stress.scenario_table(stress.STRESS_MATRIX))
+    print()
+    print("selections (--scenarios also takes these):")
+    for key, names in stress.SELECTIONS.items():
+        print(f"  {key}: {','.join(names)}")
+    return 0
+
+
+def _stress(args, common: dict) -> int:
+    p = args.sub_parser
+    if args.max_steps is not None and args.max_steps < 1:
+        p.error("--max-steps must be >= 1")
+    try:
+        scenarios = stress.parse_scenarios(args.scenarios)
+        seeds = stress.parse_seeds(args.seeds)
+        # Every scenario's options and faults checked before the first run.
+        stress.make_stress_jobs(common["methods"], scenarios, seeds, common["env_kwargs"], args.max_steps)
+    except ValueError as err:
+        p.error(str(err))
+    try:
+        report = stress.stress(scenarios, seeds=seeds, max_steps=args.max_steps, **common)
+    except RuntimeError as err:  # e.g. the ray backend without ray installed
+        p.error(str(err))
+    print(report.text.split("\n![")[0])
+    print(f"report: {report.markdown} (and {report.csv.name}, {report.runs_csv.name}, {report.figure.name})")
     return 0
 
 

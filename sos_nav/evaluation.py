@@ -35,6 +35,7 @@ WORLDS: dict[str, str] = {
     "lturn": "SOSNav/LTurn-v0",
     "forest": "SOSNav/Forest-v0",
     "indoor": "SOSNav/IndoorA1-v0",
+    "crowd": "SOSNav/Crowd-v0",
 }
 
 #: Method name -> (label in tables, how the agent is built from the env).
