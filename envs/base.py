@@ -211,6 +211,10 @@ class PlanarNavEnv(gym.Env):
         self.mover_radius = check_number("mover_radius", mover_radius)
         self.obstacle_memory = bool(obstacle_memory)
         self.memory_age = check_number("memory_age", memory_age)
+        # What the robot's stack assumes (the declared bounds): moving obstacles are as fast as
+        # the env says; a static world otherwise. Checked before a physics client exists.
+        self.assumed_mover_speed = self.mover_speed if self.n_movers else 0.0
+        self._check_mover_speed()
 
         self._scene = BulletScene(gui=render_mode == "human")
         try:
@@ -248,10 +252,6 @@ class PlanarNavEnv(gym.Env):
         # The collision prism's circumradius: no point of it moves faster than |v| + |w| r.
         self._prism_radius = float(np.linalg.norm(self._footprint, axis=1).max())
 
-        # What the robot's stack assumes (the declared bounds): moving obstacles are as fast as
-        # the env says; a static world otherwise.
-        self.assumed_mover_speed = self.mover_speed if self.n_movers else 0.0
-        self._check_mover_speed()
         self._memory = ObstacleMemory(
             beam_angles=self._lidar.angles,
             beam_spacing=self._lidar.beam_spacing,

@@ -10,12 +10,11 @@ need:
 
 * **Fusion.** Every return of every scan is stored with its odometry position, the time the
   scan was taken and the odometry drift bound at that time.
-* **Clearing** (how the map follows a changing world). A remembered point is forgotten when a
-  return of the new scan lies within half a beam spacing (at its range) plus the range
-  tolerance of it: it was seen again, and the fresh return's disk in the free region covers it.
-  It is also forgotten when the two beams of the new scan that bracket its direction both
-  *returned* at least as far as the point (less the tolerance): the space is now seen to be free
-  (a mover walked away). Where beam dropout may happen (declared
+* **Clearing** (how the map follows a changing world). A remembered point is forgotten when the
+  two beams of the new scan that bracket its direction both returned, and either a fresh return
+  lies within half a beam spacing (at its range) plus the range tolerance of it (it was seen
+  again: the fresh return's disk in the free region covers it) or both returned at least as far
+  as the point, less the tolerance (the space is now seen to be free: a mover walked away). Where beam dropout may happen (declared
   ``beam_dropout > 0`` or ``scan_blackout > 0``) a beam without a return never clears
   anything: a dropped beam and an open direction look the same. So dropped beams and lost scans
   never open the region; a point the scan cannot confirm (occluded, dropped, out of the field of
@@ -215,10 +214,12 @@ class ObstacleMemory:
         tol = self.range_tolerance + (drift - self._drift)
         returned = scan.hit | self.trust_no_returns  # a no-return beam reads max_range
         seen = returned[k0] & returned[k1] & (scan.ranges[k0] >= dist - tol) & (scan.ranges[k1] >= dist - tol)
-        # Seen again: a fresh return next to it (within the beam gap at that range).
+        # Seen again: a fresh return next to it (within half the beam gap at that range, so that
+        # its disk in the free region covers it), and both beams around it returned: a point whose
+        # own beams dropped out is kept (it holds the surface between the sparse fresh returns).
         near, _ = cKDTree(scan.points).query(q, distance_upper_bound=self._reach(dist, tol))
-        again = np.isfinite(near) & (near <= 0.5 * self.beam_spacing * dist + tol)
-        self._keep(~((inside & seen) | again))
+        again = np.isfinite(near) & (near <= 0.5 * self.beam_spacing * dist + tol) & scan.hit[k0] & scan.hit[k1]
+        self._keep(~(inside & (seen | again)))
 
     def _reach(self, dist: np.ndarray, tol: np.ndarray) -> float:
         return float(np.max(0.5 * self.beam_spacing * dist + tol)) + 1e-9

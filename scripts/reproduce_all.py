@@ -133,34 +133,33 @@ PARTS: tuple[Part, ...] = (
             f"stress_{name}",
             what,
             (
-                "sos-nav", "stress", "--scenarios", scenarios, "--methods", "sos,rmp_aggressive,cbf", "--seeds", seeds,
+                "sos-nav", "stress", "--scenarios", scenarios, "--methods", methods, "--seeds", seeds,
                 "--workers", "2", "--out", "{out}/stress", "--name", f"acceptance_{name}", "--no-progress",
             ),  # fmt: skip
             tuple(f"stress/acceptance_{name}{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
             minutes,
         )
-        for name, what, scenarios, seeds, minutes in (
+        for name, what, scenarios, methods, seeds, minutes in (
             (
                 "faults",
                 "faults: forest seeds 0-9, the six acceptance settings, ours beside RMP and the circle CBF",
                 "beam_dropout=0.6,scan_blackout=0.2,scan_latency=0.1+scan_rate=10,command_latency=0.06,"
                 "twist_error=0.15,combined",
+                "sos,rmp_aggressive,cbf",
                 "0-9",
-                25,
+                45,
             ),
-            ("forest_movers", "10 movers at 0.8 m/s in 30 forests", "forest_movers", "0-29", 25),
-            ("crowd", "SOSNav/Crowd-v0, 20 plazas", "crowd", "0-19", 10),
+            ("forest_movers", "ours among 10 movers at 0.8 m/s in 30 forests", "forest_movers", "sos", "0-29", 12),
+            ("crowd", "ours in SOSNav/Crowd-v0, 20 plazas", "crowd", "sos", "0-19", 6),
+            (
+                "a1",
+                "ours on the A1 with 3 N s pushes every 2 s, 5 kg payload and friction 0.5, rooms 0-9",
+                "a1_disturbed",
+                "sos",
+                "0-9",
+                5,
+            ),
         )
-    ),
-    Part(
-        "stress_a1",
-        "the A1 with 3 N s pushes every 2 s, 5 kg payload and friction 0.5, rooms 0-9",
-        (
-            "sos-nav", "stress", "--scenarios", "a1_disturbed", "--methods", "sos", "--seeds", "0-9",
-            "--workers", "2", "--out", "{out}/stress", "--name", "acceptance_a1", "--no-progress",
-        ),  # fmt: skip
-        tuple(f"stress/acceptance_a1{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
-        5,
     ),
     Part(
         "stress_matrix",
