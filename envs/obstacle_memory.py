@@ -14,12 +14,13 @@ need:
   two beams of the new scan that bracket its direction both returned, and either a fresh return
   lies within half a beam spacing (at its range) plus the range tolerance of it (it was seen
   again: the fresh return's disk in the free region covers it) or both returned at least as far
-  as the point, less the tolerance (the space is now seen to be free: a mover walked away). Where beam dropout may happen (declared
-  ``beam_dropout > 0`` or ``scan_blackout > 0``) a beam without a return never clears
-  anything: a dropped beam and an open direction look the same. So dropped beams and lost scans
-  never open the region; a point the scan cannot confirm (occluded, dropped, out of the field of
-  view) stays until it is ``max_age`` old. Without declared dropout a beam without a return
-  sees free space out to the range and clears what it passes.
+  as the point, less the tolerance (the space is now seen to be free: a mover walked away).
+  Where beam dropout may happen (declared ``beam_dropout > 0`` or ``scan_blackout > 0``) a
+  beam without a return never clears anything: a dropped beam and an open direction look the
+  same. So dropped beams and lost scans never open the region; a point the scan cannot confirm
+  (occluded, dropped, out of the field of view) stays until it is ``max_age`` old. Without
+  declared dropout a beam without a return sees free space out to the range and clears what
+  it passes.
 * **Empty scans.** A scan with no return at all adds nothing and clears nothing. It counts as
   evidence of open space (for the unseen-space bound below, and for moving at all before the
   first return) only when whole-scan loss is not declared (``scan_blackout == 0``) and the

@@ -385,9 +385,10 @@ def test_safety_filter_certifies_from_where_the_late_command_takes_effect():
         if np.any(action) and env.last_result.certified:
             in_flight = info["commands_in_flight"]
             region = info["free_region"].transform(model.predicted_start(in_flight))
-            margin = command_margin(
-                u.robot, region, action, u.control_dt, lambda t: model.deviation((*in_flight, (action, t)), 0, 0, 0)
-            )
+            def deviation(t, in_flight=in_flight, action=action):
+                return model.deviation((*in_flight, (action, t)), 0, 0, 0)
+
+            margin = command_margin(u.robot, region, action, u.control_dt, deviation)
             assert margin >= -1e-3  # within the independent check's piecewise looseness
         obs, _, term, trunc, info = env.step(proposal)
         assert not info["collision"]
