@@ -51,6 +51,9 @@ MAX_MOVER_INFLATION = 0.5
 #: The robot counts as moving (for at-fault contacts) when some point of it moves faster, m/s.
 MOVING_SPEED = 1e-6
 
+#: Env classes that have warned about movers faster than the robot (once each per process).
+_WARNED_FAST_MOVERS: set[type] = set()
+
 #: A piece of executed motion: the body twist and how long it is held, s.
 Segment = tuple[np.ndarray, float]
 
@@ -437,8 +440,8 @@ class PlanarNavEnv(gym.Env):
                 f"horizon), more than the {MAX_MOVER_INFLATION} m the obstacle memory allows; the robot could never "
                 "certify a motion. Lower mover_speed or the latencies, or raise the scan rate."
             )
-        if self.mover_speed > self.v_max and not getattr(type(self), "_warned_fast_movers", False):
-            type(self)._warned_fast_movers = True  # once per class: not at every env of a sweep
+        if self.mover_speed > self.v_max and type(self) not in _WARNED_FAST_MOVERS:
+            _WARNED_FAST_MOVERS.add(type(self))  # once per env class: not at every env of a sweep
             logger.warning(
                 "mover_speed %.2f m/s is above the robot's v_max %.2f m/s: movers can catch the robot. What is "
                 "guaranteed is passive safety (no contact while the robot moves), not that none walks into it.",
