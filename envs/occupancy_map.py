@@ -1,13 +1,18 @@
-"""A user's static occupancy map (a PNG or a NumPy grid with a resolution) as a sos-nav world.
+"""A user's static occupancy map (an image, a ROS ``map_server`` YAML, or a NumPy grid) as a
+sos-nav world.
 
 Conventions (those of ROS ``map_server`` images):
 
 * the grid is read like an image: row 0 is the **top** of the map (largest ``y``), column 0 its
   left edge (smallest ``x``); ``origin`` is the world position of the **lower-left corner** of the
   lower-left cell, and each cell is ``resolution`` metres square;
-* in a PNG a pixel is occupied when its grey level (the mean of R, G, B, in [0, 1]) is below
-  ``threshold`` (0.5): dark is occupied, as in a drawn floor plan; ``negate=True`` flips that; an
-  alpha channel is ignored;
+* in an image (PNG, PGM, or any format Pillow reads) a pixel is occupied when its grey level
+  (the mean of R, G, B, in [0, 1]) is below ``threshold`` (0.5): dark is occupied, as in a drawn
+  floor plan; ``negate=True`` flips that; an alpha channel is ignored;
+* a ROS ``map.yaml`` (:meth:`OccupancyMap.from_ros_yaml`) carries its image, resolution, origin,
+  ``negate`` and thresholds, read with ROS's trinary rule; cells that are neither free nor
+  occupied (*unknown*) count as occupied unless ``unknown_occupied=False``: a safety controller
+  must not plan through space nobody has seen;
 * in a NumPy grid (or ``.npy`` file) a cell is occupied when it is nonzero / ``True``
   (occupancy semantics, not brightness).
 
@@ -18,7 +23,9 @@ a box world on a grid its walls align with gives back exactly that world's obsta
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +34,16 @@ import numpy as np
 from sos_safety import InputError
 
 from .world_map import WorldMap
+
+logger = logging.getLogger(__name__)
+
+#: Suffixes :meth:`OccupancyMap.load` reads as images, as ROS map YAML files, and as NumPy grids.
+IMAGE_SUFFIXES = (".png", ".pgm")
+YAML_SUFFIXES = (".yaml", ".yml")
+NPY_SUFFIXES = (".npy",)
+#: The keys of a ROS ``map_server`` YAML file (``mode`` optional, trinary by default).
+ROS_MAP_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
+ROS_MAP_MODES = ("trinary", "scale", "raw")
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,26 +75,123 @@ class OccupancyMap:
 
     # ------------------------------------------------------------------------------------------
     @classmethod
+    def from_image(
+        cls, path: str | Path, resolution: float, origin=(0.0, 0.0), threshold: float = 0.5, negate: bool = False
+    ) -> OccupancyMap:
+        """Read a floor-plan image, PNG, PGM or any format Pillow reads (dark pixels occupied,
+        see the module docstring)."""
+        if not 0.0 < threshold < 1.0:
+            raise InputError(f"threshold must be in (0, 1), got {threshold!r}")
+        grey = _read_grey(Path(path))
+        occupied = grey / 255.0 < threshold
+        return cls(~occupied if negate else occupied, resolution, origin)
+
+    @classmethod
     def from_png(
         cls, path: str | Path, resolution: float, origin=(0.0, 0.0), threshold: float = 0.5, negate: bool = False
     ) -> OccupancyMap:
-        """Read a PNG floor plan (dark pixels occupied, see the module docstring)."""
-        import matplotlib.image as mpimg
+        """Read a PNG floor plan (:meth:`from_image`, which reads PGM and other formats too)."""
+        return cls.from_image(path, resolution, origin, threshold, negate)
 
+    @classmethod
+    def from_ros_yaml(cls, path: str | Path, unknown_occupied: bool = True) -> OccupancyMap:
+        """Read a ROS ``map_server`` map: a YAML file such as ::
+
+            image: map.pgm          # relative to the YAML file's folder, or absolute
+            resolution: 0.05        # m per cell
+            origin: [-10.0, -5.0, 0.0]  # x, y (m) of the lower-left corner; yaw must be 0
+            negate: 0
+            occupied_thresh: 0.65
+            free_thresh: 0.196
+            mode: trinary           # optional: trinary (default), scale or raw
+
+        As ROS does, a pixel of grey value ``v`` (0..255, the mean of R, G, B for a colour image)
+        has occupancy probability ``p = (255 - v) / 255`` (``negate: 0``; ``p = v / 255`` with
+        ``negate: 1``); it is occupied if ``p > occupied_thresh``, free if ``p < free_thresh``,
+        and unknown otherwise. Modes:
+
+        * ``trinary``: that rule;
+        * ``scale``: the same occupied and free cells; ROS gives the cells in between graded
+          probabilities (or unknown where transparent), which here are unknown;
+        * ``raw``: ``v`` (after ``negate``) is the cell's value of a ROS ``OccupancyGrid``, a
+          percentage; occupied if ``v > 100 * occupied_thresh`` and ``v <= 100``, free if
+          ``v < 100 * free_thresh``, otherwise unknown (this includes 255, ROS's -1).
+
+        An alpha channel is ignored. Unknown cells are occupied when ``unknown_occupied`` (the
+        default: conservative, since a certified controller must not count unseen space as free),
+        free otherwise.
+
+        Raises :class:`~sos_safety.InputError` naming the key and the file for a missing or bad
+        key, a nonzero yaw (not supported: the map's cells must be aligned with the world axes),
+        or an image that is missing or unreadable.
+        """
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"map file {path} does not exist")
-        if not 0.0 < threshold < 1.0:
-            raise InputError(f"threshold must be in (0, 1), got {threshold!r}")
-        try:
-            img = np.asarray(mpimg.imread(path), dtype=float)
-        except (OSError, ValueError, SyntaxError) as err:
-            raise InputError(f"cannot read {path} as a PNG image: {err}") from err
-        if img.dtype.kind in "iu" or img.max() > 1.0:
-            img = img / 255.0
-        grey = img if img.ndim == 2 else img[..., :3].mean(axis=2)
-        occupied = grey < threshold
-        return cls(~occupied if negate else occupied, resolution, origin)
+        data = _read_yaml(path)
+        missing = [k for k in ROS_MAP_KEYS if k not in data]
+        if missing:
+            raise InputError(f"{path}: missing key {missing[0]!r} (a ROS map YAML needs {', '.join(ROS_MAP_KEYS)})")
+        unknown = sorted(str(k) for k in data if k not in (*ROS_MAP_KEYS, "mode"))
+        if unknown:
+            logger.warning("%s: ignoring keys %s, which map_server does not read either", path, unknown)
+        image = data["image"]
+        if not isinstance(image, str) or not image.strip():
+            raise InputError(f"{path}: image must be the image file's name, got {image!r}")
+        image_path = Path(image.strip()).expanduser()
+        if not image_path.is_absolute():
+            image_path = path.parent / image_path
+        if not image_path.is_file():
+            raise InputError(f"{path}: image file {image_path} does not exist")
+        resolution = _yaml_number(data, "resolution", path)
+        if resolution <= 0:
+            raise InputError(f"{path}: resolution must be a positive number of metres per cell, got {resolution!r}")
+        raw_origin = data["origin"]
+        values = [_as_number(v) for v in raw_origin] if isinstance(raw_origin, list) else []
+        if len(values) != 3 or not all(v is not None and math.isfinite(v) for v in values):
+            raise InputError(f"{path}: origin must be [x, y, yaw] (finite numbers: m, m, rad), got {raw_origin!r}")
+        x0, y0, yaw = values
+        if yaw != 0.0:
+            raise InputError(
+                f"{path}: origin yaw {yaw!r} is not supported: the map's cells must be aligned with the world axes "
+                "(rotate the image and set yaw to 0)"
+            )
+        negate = data["negate"]
+        if isinstance(negate, bool):
+            negate = int(negate)
+        if negate not in (0, 1) or not isinstance(negate, int):
+            raise InputError(f"{path}: negate must be 0 or 1, got {data['negate']!r}")
+        occ_th = _yaml_number(data, "occupied_thresh", path)
+        free_th = _yaml_number(data, "free_thresh", path)
+        for key, value in (("occupied_thresh", occ_th), ("free_thresh", free_th)):
+            if not 0.0 <= value <= 1.0:
+                raise InputError(f"{path}: {key} must be in [0, 1], got {value!r}")
+        if free_th > occ_th:
+            raise InputError(f"{path}: free_thresh ({free_th!r}) must not exceed occupied_thresh ({occ_th!r})")
+        mode = data.get("mode", "trinary")
+        if not isinstance(mode, str) or mode.strip().lower() not in ROS_MAP_MODES:
+            raise InputError(f"{path}: mode must be one of {', '.join(ROS_MAP_MODES)}, got {mode!r}")
+        mode = mode.strip().lower()
+
+        grey = _read_grey(image_path)
+        if negate:
+            grey = 255.0 - grey
+        if mode == "raw":
+            occupied = (grey > 100.0 * occ_th) & (grey <= 100.0)
+            free = grey < 100.0 * free_th
+        else:
+            p = (255.0 - grey) / 255.0  # the ROS occupancy probability (after negate)
+            occupied, free = p > occ_th, p < free_th  # scale's graded cells in between stay unknown
+        unknown_cells = ~(occupied | free)
+        n_unknown = int(unknown_cells.sum())
+        if n_unknown:
+            logger.info(
+                "%s: %d unknown cells (%.1f %%) counted as %s",
+                path,
+                n_unknown,
+                100.0 * n_unknown / unknown_cells.size,
+                "occupied" if unknown_occupied else "free",
+            )
+        grid = occupied | unknown_cells if unknown_occupied else occupied
+        return cls(grid, resolution, (x0, y0))
 
     @classmethod
     def from_array(cls, grid, resolution: float, origin=(0.0, 0.0)) -> OccupancyMap:
@@ -95,14 +209,58 @@ class OccupancyMap:
         return cls(arr != 0, resolution, origin)
 
     @classmethod
-    def load(cls, path: str | Path, resolution: float, origin=(0.0, 0.0), **png_options) -> OccupancyMap:
-        """:meth:`from_png` for ``.png``, :meth:`from_array` for ``.npy``."""
-        suffix = Path(path).suffix.lower()
-        if suffix == ".png":
-            return cls.from_png(path, resolution, origin, **png_options)
-        if suffix == ".npy":
-            return cls.from_array(path, resolution, origin)
-        raise InputError(f"map files must be .png or .npy, got {path}")
+    def load(cls, path: str | Path, resolution: float | None = None, origin=None, **options) -> OccupancyMap:
+        """Read a map file by its suffix: :meth:`from_image` for ``.png`` / ``.pgm``,
+        :meth:`from_ros_yaml` for ``.yaml`` / ``.yml``, :meth:`from_array` for ``.npy``.
+
+        An image or a NumPy grid needs ``resolution`` (``origin`` defaults to ``(0, 0)``);
+        ``options`` are :meth:`from_image`'s ``threshold`` and ``negate``. A YAML file carries its
+        own resolution and origin: ``resolution`` and ``origin`` may be omitted, or must agree
+        with the file's; ``options`` may be ``unknown_occupied`` (and ``negate`` if it agrees with
+        the file's).
+        """
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix in YAML_SUFFIXES:
+            return cls._load_ros_yaml(path, resolution, origin, options)
+        if suffix not in IMAGE_SUFFIXES + NPY_SUFFIXES:
+            raise InputError(f"map files must be .png, .pgm, .yaml, .yml or .npy, got {path}")
+        if resolution is None:
+            raise InputError(f"map {path} needs its resolution (metres per cell, --resolution)")
+        origin = (0.0, 0.0) if origin is None else origin
+        if suffix in IMAGE_SUFFIXES:
+            return cls.from_image(path, resolution, origin, **options)
+        if options:
+            raise InputError(f"a NumPy map takes no image options, got {sorted(options)}")
+        return cls.from_array(path, resolution, origin)
+
+    @classmethod
+    def _load_ros_yaml(cls, path: Path, resolution, origin, options: dict) -> OccupancyMap:
+        """:meth:`from_ros_yaml`, checking that arguments given beside the file agree with it."""
+        options = dict(options)
+        negate = options.pop("negate", None)
+        unknown_occupied = options.pop("unknown_occupied", True)
+        if options:
+            raise InputError(
+                f"{path}: a ROS map YAML sets its own thresholds; options {sorted(options)} are not accepted"
+            )
+        file_negate = _read_yaml(path).get("negate")
+        if negate is not None and file_negate in (0, 1) and bool(negate) != bool(file_negate):
+            raise InputError(f"{path}: negate={negate!r} conflicts with the file's negate: {file_negate!r}")
+        grid = cls.from_ros_yaml(path, unknown_occupied=unknown_occupied)
+        given_res = None if resolution is None else _as_number(resolution)
+        if resolution is not None and (given_res is None or not math.isclose(given_res, grid.resolution, rel_tol=1e-9)):
+            raise InputError(
+                f"{path}: resolution {resolution!r} conflicts with the file's {grid.resolution!r} (omit --resolution)"
+            )
+        if origin is not None:
+            try:
+                given = np.asarray(origin, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                given = np.empty(0)
+            if given.shape != (2,) or not np.allclose(given, grid.origin, rtol=0.0, atol=1e-9):
+                raise InputError(f"{path}: origin {origin!r} conflicts with the file's {grid.origin!r} (omit --origin)")
+        return grid
 
     @classmethod
     def from_world_map(cls, world: WorldMap, resolution: float) -> OccupancyMap:
@@ -166,3 +324,58 @@ def _runs(row: np.ndarray) -> list[tuple[int, int]]:
     padded = np.concatenate([[False], row, [False]])
     edges = np.flatnonzero(padded[1:] != padded[:-1])
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def _read_grey(path: Path) -> np.ndarray:
+    """The grey level (0..255, float; the mean of R, G, B for colour, alpha ignored) of each pixel
+    of an image file. 16-bit grey images are scaled to 0..255."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise InputError(f"map file {path} does not exist")
+    try:
+        with Image.open(path) as img:
+            img.load()
+            if img.mode in ("I;16", "I;16B", "I;16L", "I"):  # 16-bit grey (PNG, PGM with maxval 65535)
+                return np.asarray(img, dtype=float) * (255.0 / 65535.0)
+            if img.mode in ("1", "L", "LA", "La", "F"):
+                return np.asarray(img.convert("L"), dtype=float)
+            return np.asarray(img.convert("RGB"), dtype=float).mean(axis=2)
+    except (OSError, ValueError, SyntaxError, UnidentifiedImageError) as err:
+        raise InputError(f"cannot read {path} as an image: {err}") from err
+
+
+def _read_yaml(path: Path) -> Mapping:
+    import yaml
+
+    if not path.is_file():
+        raise InputError(f"map file {path} does not exist")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise InputError(f"cannot read {path} as a ROS map YAML: {' '.join(str(err).split())}") from err
+    if not isinstance(data, Mapping):
+        raise InputError(f"{path}: a ROS map YAML must be a mapping of keys ({', '.join(ROS_MAP_KEYS)})")
+    return data
+
+
+def _as_number(value) -> float | None:
+    """``value`` as a float, or ``None``; a string such as ``"5e-2"`` counts (YAML 1.1, which
+    PyYAML reads, takes it for a string, while ROS's yaml-cpp reads a number)."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return None
+    return None
+
+
+def _yaml_number(data: Mapping, key: str, path: Path) -> float:
+    value = _as_number(data[key])
+    if value is None or not math.isfinite(value):
+        raise InputError(f"{path}: {key} must be a finite number, got {data[key]!r}")
+    return value

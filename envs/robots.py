@@ -1,6 +1,7 @@
 """Robot shapes by name, and their PyBullet collision geometry.
 
-The names are those of the paper's experiments; any :class:`sos_safety.Shape` is accepted too.
+The names are those of the paper's experiments; any :class:`sos_safety.Shape` is accepted too,
+and so are the user forms of :mod:`envs.robot_spec` (``rectangle:0.9x0.85``, ``polygon:...``).
 In PyBullet the robot is a thin vertical prism over its footprint: the polygon itself, or for
 an ellipse or a general semialgebraic set, the polygon of its supporting lines on
 ``n_directions`` directions. That polygon *contains* the true shape, so PyBullet reports contact
@@ -12,6 +13,7 @@ to that. Collisions are therefore counted conservatively.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -22,21 +24,41 @@ from sos_safety.geometry import halfplane_vertices
 #: The shapes available by name (the paper's L-turn robots and the forest rectangle).
 ROBOT_NAMES = ("rectangle", "triangle", "diamond", "hexagon", "ellipse")
 
+_BUILTIN = {
+    "rectangle": lambda: Polygon.rectangle(0.63, 0.3),
+    "triangle": Polygon.triangle,
+    "diamond": Polygon.diamond,
+    "hexagon": Polygon.hexagon,
+    "ellipse": lambda: Ellipse((0.3, 0.15)),  # semi-axes: 0.6 m x 0.3 m overall
+}
 
-def make_robot(robot: str | Shape) -> Shape:
-    """The sos_safety shape for ``robot``: a name from :data:`ROBOT_NAMES` or a shape itself."""
+
+def builtin_robot(name: str) -> Shape:
+    """A fresh shape for ``name``, one of :data:`ROBOT_NAMES` (exact, lower case)."""
+    return _BUILTIN[name]()
+
+
+def make_robot(robot: str | Path | Shape) -> Shape:
+    """The sos_safety shape for ``robot``: a shape itself (returned as is), or any form of
+    :data:`envs.robot_spec.ROBOT_FORMS` (a built-in name in any case, ``rectangle:LxW``,
+    ``ellipse:LxW``, ``polygon:x,y;...``), parsed by :func:`envs.robot_spec.parse_robot`.
+
+    A robot file is accepted only when it sets no limits or margins: those are env arguments
+    that a shape cannot carry, so ``parse_robot(path)`` and its ``env_kwargs`` are the way to
+    use them (dropping them here silently would run the robot with other limits than its file's).
+    Raises :class:`~sos_safety.ConfigError` otherwise.
+    """
     if isinstance(robot, Shape):
         return robot
-    factories = {
-        "rectangle": lambda: Polygon.rectangle(0.63, 0.3),
-        "triangle": Polygon.triangle,
-        "diamond": Polygon.diamond,
-        "hexagon": Polygon.hexagon,
-        "ellipse": lambda: Ellipse((0.3, 0.15)),
-    }
-    if robot not in factories:
-        raise ConfigError(f"robot must be one of {ROBOT_NAMES} or a sos_safety Shape, got {robot!r}")
-    return factories[robot]()
+    from .robot_spec import parse_robot  # local import: robot_spec builds on this module
+
+    spec = parse_robot(robot)
+    if spec.env_kwargs:
+        raise ConfigError(
+            f"robot file {robot} sets {sorted(spec.env_kwargs)}, which a shape cannot carry: use "
+            "envs.robot_spec.parse_robot(path) and pass robot=spec.shape with **spec.env_kwargs"
+        )
+    return spec.shape
 
 
 def footprint_polygon(robot: Shape, n_directions: int = 24) -> np.ndarray:
