@@ -24,6 +24,7 @@ from sos_safety.geometry import wrap_angle
 from .fault_injection import CommandPipeline, ScanStream, corrupt_scan, scale_segments
 from .faults import Faults
 from .free_region import FreeRegion, FreeRegionExtractor
+from .global_planner import plan_route
 from .lidar import Lidar, LidarScan
 from .local_planner import LocalPlanner
 from .movers import MoverBodies, Movers, polygon_circle_distance
@@ -42,6 +43,9 @@ CONTACT_TOLERANCE = 1e-3
 #: Lowest ``control_rate`` (Hz). The contact check holds at any rate (it subdivides the step);
 #: below this the lidar and the local planner's one-lookahead reference lose their meaning.
 MIN_CONTROL_RATE = 1.0
+#: How the global path is made when a world or a reset gives none: the straight line from start
+#: to goal (the paper's forest protocol), or a footprint-aware route (:mod:`envs.global_planner`).
+GLOBAL_PATHS = ("straight", "route")
 #: Defaults of the moving obstacles (people): radius, m; speed bound, m/s.
 MOVER_RADIUS = 0.25
 MOVER_SPEED = 0.8
@@ -144,6 +148,9 @@ class PlanarNavEnv(gym.Env):
     validate_start: ClassVar[bool] = False
     #: A legged robot: the legged faults (push, payload, friction) apply.
     legged: ClassVar[bool] = False
+    #: The local reference stays in line of sight (:class:`envs.local_planner.LocalPlanner`): on
+    #: for drawn maps with doors; off in the generated worlds, which keep the paper's protocol.
+    visible_reference: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -172,6 +179,7 @@ class PlanarNavEnv(gym.Env):
         mover_radius: float = MOVER_RADIUS,
         obstacle_memory: bool = True,
         memory_age: float = 2.0,
+        global_path: str = "straight",
         render_mode: str | None = None,
     ):
         super().__init__()
@@ -190,6 +198,10 @@ class PlanarNavEnv(gym.Env):
         self.region_margin = check_number("region_margin", region_margin, allow_zero=True)
         self.lookahead = check_number("lookahead", lookahead)
         self.plan_clearance = check_number("plan_clearance", plan_clearance, allow_zero=True)
+        if global_path not in GLOBAL_PATHS:
+            raise ConfigError(f"global_path must be one of {', '.join(GLOBAL_PATHS)}, got {global_path!r}")
+        self.global_path = global_path
+        self._routes: dict = {}  # (world, start, goal) -> routed path, for fixed maps
         self.goal_tolerance = check_number("goal_tolerance", goal_tolerance)
         self.goal_yaw_tolerance = check_number("goal_yaw_tolerance", goal_yaw_tolerance)
         self.terminate_on_collision = bool(terminate_on_collision)
@@ -477,6 +489,8 @@ class PlanarNavEnv(gym.Env):
             self._built_world = world
             self._renderer = None
         world = self._with_options(world, options)
+        if self.global_path == "route" and not (options and "path" in options):
+            world = dataclasses.replace(world, path=self._routed_path(world))
         self.world = world
         self.time = 0.0
         self._start_movers(world)
@@ -515,6 +529,7 @@ class PlanarNavEnv(gym.Env):
             lookahead=self.lookahead,
             block_radius=self._inscribed,
             prefer_clearance=self.plan_clearance,
+            visible_reference=self.visible_reference,
         )
         self._progress = self._planner.progress(self.pose.translation)
         obs, info = self._sense(
@@ -552,6 +567,16 @@ class PlanarNavEnv(gym.Env):
         setting survives ``reset``.
         """
         self._external_reference = None if reference is None else Pose2D.coerce(reference, "reference")
+
+    def _routed_path(self, world: World) -> np.ndarray:
+        """The footprint-aware global path (:mod:`envs.global_planner`), kept per world and pose pair."""
+        key = (id(world.map), *world.start.translation, *world.goal.translation)
+        if key not in self._routes:
+            if len(self._routes) > 8:  # generated worlds: one per episode, keep few
+                self._routes.clear()
+            route = plan_route(world.map, self.robot, world.start.translation, world.goal.translation)
+            self._routes[key] = (world.map, route.path)  # the map is kept so that its id stays unique
+        return self._routes[key][1]
 
     def _with_options(self, world: World, options: dict | None) -> World:
         if not options:

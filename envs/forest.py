@@ -121,6 +121,8 @@ class ForestEnv(PlanarNavEnv):
     | ``faults`` | None | a dict or :class:`envs.Faults`: sensor, timing, actuation faults |
     | ``movers``, ``mover_speed``, ``mover_radius`` | 0, 0.8, 0.25 | people walking random paths (:mod:`envs.movers`) |
     | ``obstacle_memory``, ``memory_age`` | True, 2.0 | fuse recent scans (:mod:`envs.obstacle_memory`), for up to s |
+    | ``global_path`` | ``"straight"`` | the global path: the start-goal line (the paper's), or ``"route"``, a |
+    |  |  | footprint-aware route on the true map (:mod:`envs.global_planner`) |
     | ``world_seed`` | None | fix the forest (else drawn from the reset seed) |
     | ``render_mode`` | None | ``"rgb_array"`` (top-down image) or ``"human"`` (PyBullet GUI) |
     """
@@ -152,6 +154,7 @@ class ForestEnv(PlanarNavEnv):
         mover_radius: float = MOVER_RADIUS,
         obstacle_memory: bool = True,
         memory_age: float = 2.0,
+        global_path: str = "straight",
         length: float = 36.0,
         width: float = 8.0,
         density: tuple[float, float] = (0.1, 0.6),
@@ -185,6 +188,7 @@ class ForestEnv(PlanarNavEnv):
             mover_radius=mover_radius,
             obstacle_memory=obstacle_memory,
             memory_age=memory_age,
+            global_path=global_path,
             render_mode=render_mode,
         )
         self._set_world_seed(world_seed)

@@ -12,7 +12,10 @@ planner does not send the robot at gaps the certified controller must refuse). E
    from the robot to the local goal on the scan's grid (:func:`envs.planning.plan`).
 3. The reference pose is the point ``lookahead`` metres along the local path from the robot's
    projection on it, with the heading of the path there; within ``lookahead`` of the goal it is
-   the goal pose itself.
+   the goal pose itself. With ``visible_reference`` (user maps: doors off corridors) that point
+   is pulled back along the path, to 0.25 m at the least, until the straight line from the
+   robot to it keeps the inflation radius from every point: the reference never sits behind a
+   door jamb.
 
 Wider gaps first: with ``prefer_clearance`` (the envs' ``plan_clearance``, 0.1 m) every replan
 first grows the obstacles by that much more and falls back to the robot's own inflation only
@@ -79,6 +82,7 @@ class LocalPlanner:
         backtrack_distance: float = 1.5,
         block_radius: float | None = None,
         prefer_clearance: float = 0.0,
+        visible_reference: bool = False,
     ):
         self.global_path = Polyline(global_path)
         self.goal = goal
@@ -91,6 +95,7 @@ class LocalPlanner:
         self.stall_distance, self.max_deviation = float(stall_distance), float(max_deviation)
         self.memory_steps = int(round(memory_time / self.dt))
         self.backtrack_distance = float(backtrack_distance)
+        self.visible_reference = bool(visible_reference)
         if not (math.isfinite(prefer_clearance) and prefer_clearance >= 0):
             raise ValueError(f"prefer_clearance must be >= 0, got {prefer_clearance!r}")
         # Replanning tries the wider inflation first and falls back to the one the robot needs.
@@ -148,7 +153,7 @@ class LocalPlanner:
                 path = self._straight(pos, s_goal, local_goal)
             self.path = path
             s_path = self.path.project(pos)[0]
-        return LocalPlan(self._reference(pos, s_path), self.path.points, replanned, stalled)
+        return LocalPlan(self._reference(pos, s_path, obstacles), self.path.points, replanned, stalled)
 
     # ------------------------------------------------------------------------------------------
     def _record(self, pose: Pose2D) -> None:
@@ -260,9 +265,17 @@ class LocalPlanner:
         logger.debug("JPS found no local path")
         return None
 
-    def _reference(self, pos: np.ndarray, s_path: float) -> Pose2D:
+    def _reference(self, pos: np.ndarray, s_path: float, obstacles: np.ndarray) -> Pose2D:
         goal = self.goal
         if np.hypot(*(goal.translation - pos)) <= self.lookahead:
             return goal
-        point, heading = self.path.point_at(s_path + self.lookahead)
+        target = s_path + self.lookahead
+        point, heading = self.path.point_at(target)
+        if self.visible_reference:
+            # Around a corner (a door off a corridor) the point ahead on the path can lie behind
+            # the jamb: the controller, heading straight for it, would stall against the wall.
+            # Pull it back along the path until the robot sees it with the planner's clearance.
+            while target - s_path > 0.25 and Polyline(np.vstack([pos, point])).near(obstacles, self.inflation):
+                target -= 0.1
+                point, heading = self.path.point_at(target)
         return Pose2D(point[0], point[1], heading)
