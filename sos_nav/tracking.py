@@ -9,21 +9,31 @@ whatever the reference does.
 The robot cannot always be where the clock says: the reference may run through an obstacle, or
 the certified command may be slower than the reference. The runner then switches to **catch-up
 mode**, in which the reference is the point ``lookahead`` metres (the env's, 1 m) beyond the
-robot's closest point on the trajectory's path, along a path that the env's local planner
-re-plans around what the lidar sees (Jump Point Search, as in the forest; in the L-turn, which
-has no planner, the reference is then the trajectory's final pose). It switches when
+robot's closest point on the env's global path, re-planned around what the lidar sees (Jump
+Point Search, as in the forest; in the L-turn, which has no planner, the reference is then the
+trajectory's final pose). On a user's map that global path is the trajectory's own path with
+every stretch the robot does not fit along replaced by a footprint-aware route
+(:func:`check_feasibility`, :mod:`envs.global_planner`), so catch-up goes through the doors. It
+switches when
 
 * the reference footprint over the next ``preview`` seconds (inflated by ``blocked_margin``)
-  contains a lidar return (the reference is about to run through an obstacle), or
-* the robot is more than ``max_lag`` metres from the time-indexed reference,
+  contains a lidar return (the reference is about to run through an obstacle): at once, or
+* the robot is more than ``max_lag`` metres from the time-indexed reference, after ``min_dwell``
+  seconds in time mode,
 
-and returns to time mode once the reference ahead is clear and the robot has caught up: it is
-within ``resume_lag`` of the time-indexed reference or as far along the path. Catch-up never
-runs ahead of the clock: a robot more than ``max_lead`` metres (along the path) ahead of the
-time-indexed reference **waits** where it is (its reference is its own pose) until the clock
-catches up. After the trajectory's last time the reference is its final pose; the run
-ends when the robot is within ``goal_tolerance`` (and ``goal_yaw_tolerance``) of it, after
-``timeout`` more seconds, or at a fall of a legged robot.
+and returns to time mode, after ``min_dwell`` seconds in catch-up, once the reference ahead is
+clear and the robot has caught up: within ``max_lag`` of the time-indexed reference and either
+within ``resume_lag`` of it or as far along the path (so that resuming never re-triggers
+catch-up the next step: that contradiction made the modes alternate every step when the final
+pose was unreachable). Catch-up never runs ahead of the clock: a robot more than ``max_lead``
+metres (along the path) ahead of the time-indexed reference **waits** at the pose where it
+started waiting until the clock is less than ``max_lead / 2`` behind. After the trajectory's
+last time the reference is its final pose; the run ends when the robot is within
+``goal_tolerance`` (and ``goal_yaw_tolerance``) of it, at a fall of a legged robot, after
+``timeout`` more seconds, or when it has made no progress (5 cm closer to the final pose or
+along the global path) for ``stall_time`` seconds: it then **holds** the pose it reached for
+``hold_time`` seconds (a fixed reference: no command to hold position) and the run ends with
+the final pose not reached.
 
 Reported per step (CSV) and summarized (Markdown): position error ``|p(t) - p_ref(t)|`` and
 heading error against the time-indexed reference, path deviation (distance from the robot to
@@ -49,7 +59,7 @@ from tqdm import tqdm
 from agents.rollout import command_certified
 from envs.polyline import Polyline
 from envs.robots import densify
-from sos_safety import InputError, Polygon, Pose2D
+from sos_safety import InputError, Polygon, Pose2D, Shape
 from sos_safety.geometry import wrap_angle
 
 from .evaluation import WORLDS
@@ -57,7 +67,13 @@ from .trajectory import ReferenceTrajectory
 
 logger = logging.getLogger(__name__)
 
-TIME, CATCH_UP, WAIT = "time", "catch-up", "wait"
+TIME, CATCH_UP, WAIT, HOLD = "time", "catch-up", "wait", "hold"
+
+#: Configuration-space cell (m) of the route check, and the largest search (cells x headings)
+#: over the whole map before it is cropped to ``ROUTE_MARGIN`` metres around the trajectory.
+ROUTE_RESOLUTION = 0.05
+MAX_ROUTE_CONFIGURATIONS = 20_000_000
+ROUTE_MARGIN = 5.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +89,9 @@ class TrackingOptions:
     goal_yaw_tolerance: float = 0.2  # rad
     timeout: float | None = None  # s after the last reference time; default max(60, duration)
     bend_threshold: float = 0.1  # m of path deviation that counts as an intervention
+    min_dwell: float = 1.0  # s in a mode before leaving it (except for a blocked reference)
+    stall_time: float = 4.0  # s after the last reference time without 5 cm of progress: hold
+    hold_time: float = 2.0  # s held before the run ends with the final pose not reached
 
     def __post_init__(self):
         for name in (
@@ -83,6 +102,9 @@ class TrackingOptions:
             "goal_tolerance",
             "goal_yaw_tolerance",
             "bend_threshold",
+            "min_dwell",
+            "stall_time",
+            "hold_time",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -120,7 +142,7 @@ class TrackingResult:
     poses: np.ndarray  # (T, 3) driven
     reference: np.ndarray  # (T, 3) time-indexed reference x_ref(t)
     commanded: np.ndarray  # (T, 3) the reference the controller was given (world frame)
-    mode: np.ndarray  # (T,) TIME / CATCH_UP / WAIT
+    mode: np.ndarray  # (T,) TIME / CATCH_UP / WAIT / HOLD
     position_error: np.ndarray
     heading_error: np.ndarray
     path_deviation: np.ndarray
@@ -169,6 +191,69 @@ class _Footprint:
 
 
 # ----------------------------------------------------------------------------------------------
+def check_feasibility(
+    trajectory: ReferenceTrajectory, world_map, robot, *, resolution: float | None = None, strict: bool = True
+) -> np.ndarray | None:
+    """Checks before a run, in a second or so; returns the global path for catch-up.
+
+    Errors (:class:`~sos_safety.InputError`): the trajectory leaves the world; with ``strict``,
+    its start or final position is inside an obstacle, or there is no route for this robot from
+    start to end (:class:`envs.global_planner.NoRouteError`, naming the narrowest passage and the
+    robot's width), unless the reference's own footprint (every 0.05 s) is clear of every
+    obstacle: the route check is conservative, and such a reference is a route itself.
+    Warnings: a map ``resolution`` coarser than half the robot's width, or a trajectory that
+    covers only a small corner of the map (a resolution off by a factor).
+
+    The returned path follows the trajectory's path wherever the robot fits along it and routes
+    around every stretch where it does not; ``None`` when no route was found and not ``strict``.
+    """
+    from envs.global_planner import N_HEADINGS, NoRouteError, RouteMap, robot_width
+    from envs.robots import footprint_polygon, make_robot
+    from envs.world_map import WorldMap
+
+    shape = make_robot(robot)
+    bounds = world_map.bounds
+    _check_inside(trajectory, bounds)
+    width = robot_width(shape)
+    if resolution is not None and resolution > 0.5 * width:
+        logger.warning(
+            "the map's resolution %.3g m per cell is coarser than half the robot's width (%.2f m): doors and "
+            "furniture may be lost; check --resolution", resolution, width,
+        )  # fmt: skip
+    P = trajectory.path_points(0.1)
+    extent = np.ptp(P, axis=0)
+    span = np.array([bounds[1] - bounds[0], bounds[3] - bounds[2]])
+    if resolution is not None and np.all(extent < 0.1 * span):
+        logger.warning(
+            "the trajectory spans %.1f m x %.1f m of a %.1f m x %.1f m map: is the resolution (%.3g m per cell) right?",
+            *extent, *span, resolution,
+        )  # fmt: skip
+    route_world = world_map
+    if np.prod(span / ROUTE_RESOLUTION) * N_HEADINGS > MAX_ROUTE_CONFIGURATIONS:
+        # A map much larger than the trajectory: search near it only (a route that must leave
+        # the trajectory's neighbourhood by more than ROUTE_MARGIN is not found).
+        lo = np.maximum(P.min(axis=0) - ROUTE_MARGIN, [bounds[0], bounds[2]])
+        hi = np.minimum(P.max(axis=0) + ROUTE_MARGIN, [bounds[1], bounds[3]])
+        route_world = WorldMap((lo[0], hi[0], lo[1], hi[1]), world_map.circles, world_map.boxes)
+        logger.info("route search within %.0f m of the trajectory (the map is %.0f m x %.0f m)", ROUTE_MARGIN, *span)
+    try:
+        route_map = RouteMap(route_world, shape, resolution=ROUTE_RESOLUTION)
+        route_map.route(P[0], P[-1])
+        return route_map.repair(P)
+    except NoRouteError as err:
+        # The check is conservative (its padding can refuse a tight but real passage); a reference
+        # whose own footprint is clear of every obstacle is itself a route, so it is not refused.
+        ref_t = np.append(np.arange(trajectory.t0, trajectory.t_end, 0.05), trajectory.t_end)
+        witness = not _Footprint(footprint_polygon(shape)).overlaps(world_map, trajectory.sample_many(ref_t)).any()
+        if witness:
+            logger.info("%s; but the reference itself is collision-free: running it", err)
+        elif strict:
+            raise
+        else:
+            logger.warning("%s; running anyway (check=False)", err)
+        return None
+
+
 def make_env(
     trajectory: ReferenceTrajectory,
     world: str = "forest",
@@ -176,8 +261,10 @@ def make_env(
     robot: str = "rectangle",
     env_kwargs: dict | None = None,
     max_episode_steps: int | None = None,
+    path: np.ndarray | None = None,
 ):
-    """The env the run uses: a built-in world by name, or ``SOSNav/Map-v0`` on ``occupancy_map``."""
+    """The env the run uses: a built-in world by name, or ``SOSNav/Map-v0`` on ``occupancy_map``
+    (with ``path``, default the trajectory's own path, as its global path)."""
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
@@ -189,7 +276,7 @@ def make_env(
             occupancy_map=occupancy_map,
             start=trajectory.start,
             goal=trajectory.end,
-            path=trajectory.path_points(0.1),
+            path=trajectory.path_points(0.1) if path is None else path,
             robot=robot,
             max_episode_steps=max_episode_steps,
             **kwargs,
@@ -205,24 +292,43 @@ def track(
     seed: int | None = 0,
     *,
     occupancy_map=None,
-    robot: str = "rectangle",
+    robot: str | Shape = "rectangle",
     env_kwargs: dict | None = None,
     options: TrackingOptions | None = None,
-    progress: bool = True,
+    progress: bool | None = True,
+    check: bool = True,
 ) -> TrackingResult:
     """Track ``trajectory`` in a built-in ``world`` (generated from ``seed``) or on a user's
     ``occupancy_map`` (an :class:`envs.OccupancyMap`; ``world`` is then only a label).
 
+    Before the run :func:`check_feasibility` looks for the robot's route; on a map the env's
+    global path (what catch-up follows) is the trajectory's path with its blocked stretches
+    routed around. ``progress=None`` shows the bar only on a terminal.
+
     Raises :class:`~sos_safety.InputError` when the trajectory leaves the world, starts the
-    robot inside an obstacle, or the world name is unknown.
+    robot inside an obstacle, or the world name is unknown; with ``check`` (the default) also
+    when its final position is inside an obstacle or no route exists for this robot
+    (:class:`envs.global_planner.NoRouteError`); ``check=False`` runs anyway, with a warning.
     """
     from agents import SOSTrackerAgent
 
     if not isinstance(trajectory, ReferenceTrajectory):
         raise InputError(f"trajectory must be a ReferenceTrajectory, got {type(trajectory).__name__}")
+    if not isinstance(robot, Shape):
+        # Names, "rectangle:LxW" strings and robot files; a file's limits and margins become env
+        # options (those given in env_kwargs win).
+        from envs.robot_spec import parse_robot
+
+        spec = parse_robot(robot)
+        robot, env_kwargs = spec.shape, {**spec.env_kwargs, **(env_kwargs or {})}
     opts = options or TrackingOptions()
     timeout = opts.timeout if opts.timeout is not None else max(60.0, trajectory.duration)
-    env = make_env(trajectory, world, occupancy_map, robot, env_kwargs, max_episode_steps=None)
+    path = None
+    if occupancy_map is not None:
+        path = check_feasibility(
+            trajectory, occupancy_map.to_world_map(), robot, resolution=occupancy_map.resolution, strict=check
+        )
+    env = make_env(trajectory, world, occupancy_map, robot, env_kwargs, max_episode_steps=None, path=path)
     try:
         u = env.unwrapped
         dt = u.control_dt
@@ -232,7 +338,8 @@ def track(
             reset_options = {"start": trajectory.start, "goal": trajectory.end, "path": trajectory.path_points(0.1)}
         u.set_reference(trajectory.sample(trajectory.t0 + dt))
         obs, info = env.reset(seed=seed, options=reset_options)
-        _check_inside(trajectory, u.world.map.bounds)
+        if occupancy_map is None:
+            check_feasibility(trajectory, u.world.map, u.robot, strict=check)
         if trajectory.max_speed > u.v_max * (1 + 1e-9):
             logger.warning(
                 "the reference moves at up to %.3f m/s, faster than the robot's v_max %.3f m/s: expect it to lag",
@@ -246,6 +353,7 @@ def track(
         max_range = u.lidar_range
 
         t = trajectory.t0
+        modes = _ModeSwitch(opts, trajectory, line, t, info["pose"])
         mode = TIME
         rec = {"t": [t], "poses": [info["pose"].as_array()], "commanded": [info["reference_world"].as_array()],
                "mode": [mode], "clearance": [info["clearance"]]}  # fmt: skip
@@ -254,7 +362,8 @@ def track(
         uncertified = 0
         reached = False
         t_wall = time.perf_counter()
-        bar = tqdm(total=n_steps, desc="tracking", unit="step", disable=not progress, mininterval=0.5)
+        bar = tqdm(total=n_steps, desc="tracking", unit="step", disable=None if progress is None else not progress,
+                   mininterval=0.5)  # fmt: skip
         for _ in range(n_steps):
             action, sol = agent.predict(obs, info)
             statuses[sol.status] = statuses.get(sol.status, 0) + 1
@@ -265,9 +374,10 @@ def track(
             ranges = np.asarray(obs[: len(angles)], dtype=float)
             hit = ranges < max_range - 1e-6
             points = pose.transform(np.stack([np.cos(angles[hit]), np.sin(angles[hit])], axis=1) * ranges[hit, None])
-            mode = _next_mode(mode, trajectory, t, pose, points, footprint, opts, line)
+            progress = u._planner.progress(pose.translation) if u._planner is not None else None
+            mode = modes.update(t, pose, points, footprint, progress)
             t_next = t + dt
-            u.set_reference({TIME: trajectory.sample(t_next + dt), CATCH_UP: None, WAIT: pose}[mode])
+            u.set_reference(trajectory.sample(t_next + dt) if mode == TIME else modes.hold_pose)
             obs, _, terminated, truncated, info = env.step(action)
             t = t_next
             bar.update()
@@ -286,6 +396,9 @@ def track(
                 break
             if info.get("fell") or (terminated and u.terminate_on_collision and info["collision"]):
                 break
+            if mode == HOLD and t - modes.since >= opts.hold_time:
+                break
+        bar.update(bar.total - bar.n)  # the run ended early (reached, held): the bar shows it complete
         bar.close()
         wall = time.perf_counter() - t_wall
         collisions = int(info["collisions"])
@@ -293,6 +406,7 @@ def track(
         result = _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncertified, footprint,
                          world_map, opts, wall)  # fmt: skip
         result.metrics["optimization_ms_avg"] = 1e3 * float(np.mean(solve_times))
+        result.metrics["mode_switches"] = modes.switches
         result.extras["options"] = opts
         return result
     finally:
@@ -311,18 +425,70 @@ def _check_inside(trajectory: ReferenceTrajectory, bounds) -> None:
         )
 
 
-def _next_mode(mode, trajectory, t, pose, points, footprint, opts, line) -> str:
-    """The mode for the next step from the robot's pose and the lidar points (world frame) now."""
-    ahead = trajectory.sample_many(np.arange(t, t + opts.preview + 1e-9, 0.1))
-    blocked = any(footprint.contains_any(Pose2D(*p), points, opts.blocked_margin) for p in ahead)
-    ref = trajectory.sample(t)
-    lag = math.hypot(pose.x - ref.x, pose.y - ref.y)
-    if mode == TIME:
-        return CATCH_UP if blocked or lag > opts.max_lag else TIME
-    lead = line.project(pose.translation)[0] - line.project(ref.translation)[0]  # m along the path
-    if not blocked and (lag <= opts.resume_lag or lead >= 0.0):
-        return TIME
-    return WAIT if lead > opts.max_lead else CATCH_UP
+class _ModeSwitch:
+    """The runner's mode, with hysteresis and a minimum dwell (see the module docstring).
+
+    Chattering came from two conditions that contradicted each other: catch-up resumed time
+    mode as soon as the robot was as far along the path as the clock, while time mode left
+    again at once when the robot was still more than ``max_lag`` away (an unreachable final
+    pose gives exactly that, every step). Now a resume needs the lag below ``max_lag`` too, a
+    mode is kept ``min_dwell`` seconds (a blocked reference still leaves time mode at once), and
+    waiting and holding keep one fixed pose instead of the robot's drifting own.
+    """
+
+    def __init__(self, opts: TrackingOptions, trajectory: ReferenceTrajectory, line: Polyline, t0: float, pose):
+        self.opts, self.trajectory, self.line = opts, trajectory, line
+        self.mode, self.since = TIME, t0
+        self.hold_pose: Pose2D | None = None
+        self.switches = 0
+        # Closest approach to the final pose, furthest progress along the env's global path, and
+        # when either last improved by 5 cm: a detour that leads away from the goal is progress.
+        self._best, self._best_s, self._best_t = math.inf, -math.inf, t0
+
+    def _set(self, mode: str, t: float, pose: Pose2D) -> str:
+        if mode != self.mode:
+            self.mode, self.since = mode, t
+            self.switches += 1
+            self.hold_pose = pose if mode in (WAIT, HOLD) else None
+        return mode
+
+    def update(
+        self, t: float, pose: Pose2D, points: np.ndarray, footprint: _Footprint, progress: float | None = None
+    ) -> str:
+        """The mode for the next step from the robot's pose, the lidar points (world frame) now and
+        its arc length along the env's global path (``progress``, when the env has a planner)."""
+        opts, traj = self.opts, self.trajectory
+        if self.mode == HOLD:
+            return HOLD
+        end = traj.end
+        to_end = math.hypot(pose.x - end.x, pose.y - end.y)
+        if t >= traj.t_end:
+            s_path = -math.inf if progress is None else progress
+            if to_end < self._best - 0.05 or s_path > self._best_s + 0.05:
+                self._best, self._best_s, self._best_t = min(to_end, self._best), max(s_path, self._best_s), t
+            elif t - max(self._best_t, traj.t_end) >= opts.stall_time:
+                logger.warning(
+                    "no progress towards the final pose (%.2f, %.2f) for %.0f s after the reference ended: holding "
+                    "at (%.2f, %.2f), %.2f m from it", end.x, end.y, opts.stall_time, pose.x, pose.y, to_end,
+                )  # fmt: skip
+                return self._set(HOLD, t, pose)
+        ahead = traj.sample_many(np.arange(t, t + opts.preview + 1e-9, 0.1))
+        blocked = any(footprint.contains_any(Pose2D(*p), points, opts.blocked_margin) for p in ahead)
+        ref = traj.sample(t)
+        lag = math.hypot(pose.x - ref.x, pose.y - ref.y)
+        dwelt = t - self.since >= opts.min_dwell - 1e-9
+        if self.mode == TIME:
+            if blocked or (dwelt and lag > opts.max_lag):
+                return self._set(CATCH_UP, t, pose)
+            return TIME
+        if not dwelt:
+            return self.mode
+        lead = self.line.project(pose.translation)[0] - self.line.project(ref.translation)[0]  # m along the path
+        if not blocked and lag <= opts.max_lag and (lag <= opts.resume_lag or lead >= 0.0):
+            return self._set(TIME, t, pose)
+        if self.mode == WAIT:
+            return WAIT if lead > 0.5 * opts.max_lead else self._set(CATCH_UP, t, pose)
+        return self._set(WAIT, t, pose) if lead > opts.max_lead else CATCH_UP
 
 
 def _finish(trajectory, world, seed, rec, collisions, reached, statuses, uncertified, footprint, world_map, opts, wall):
@@ -461,6 +627,7 @@ def write_report(result: TrackingResult, out: str | Path = "results", name: str 
         ("reached the final pose", "yes" if m["reached_end"] else "no"),
         ("time in catch-up mode / waiting for the clock (s)", f"{m['catch_up_time']:.2f} / {m['wait_time']:.2f}"),
         ("time the reference ran through obstacles (s)", f"{m['reference_blocked_time']:.2f}"),
+        ("mode switches (time / catch-up / wait / hold)", str(m.get("mode_switches", "-"))),
         ("uncertified commands", str(m["uncertified_commands"])),
         ("optimization time avg (ms)", f"{m['optimization_ms_avg']:.3f}"),
     ]

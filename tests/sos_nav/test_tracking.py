@@ -124,3 +124,18 @@ def test_first_20_s_of_the_planned_forest_example():
     r = track(ReferenceTrajectory(full.t[keep], full.poses[keep]), "forest", 3, progress=False)
     assert r.metrics["collisions"] == 0 and r.metrics["reached_end"]
     assert r.metrics["rms_position_error"] <= 0.05
+
+
+def test_a_collision_free_reference_is_not_refused_by_the_conservative_route_check():
+    """The hexagon in the default 0.68 m L-turn: the padded configuration space finds no room at
+    the start, but the reference's own footprint is clear everywhere, so it is run (and reached)."""
+    from envs.global_planner import RouteMap
+    from envs.robots import make_robot
+
+    world = lturn_world()
+    with pytest.raises(InputError, match="fits nowhere"):
+        RouteMap(world.map, make_robot("hexagon")).route(world.start.translation, world.goal.translation)
+    corner = [(0.6, 0.34, 0.0), (3.34, 0.34, 0.0), (3.34, 0.34, math.pi / 2), (3.34, 2.4, math.pi / 2)]
+    ref = ReferenceTrajectory([0.0, 6.0, 9.0, 14.0], corner, interpolation="linear")
+    r = track(ref, "lturn", 0, robot="hexagon", progress=False)
+    assert r.metrics["collisions"] == 0 and r.metrics["reached_end"]
