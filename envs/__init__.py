@@ -22,6 +22,7 @@ constructor argument. The interface a controller or a safety filter uses: ``env.
 
 from gymnasium.envs.registration import register, registry
 
+from . import _pybullet  # noqa: F401  (first: loads PyBullet without its banner)
 from .crowd import CrowdEnv
 from .faults import Faults
 from .forest import ForestEnv

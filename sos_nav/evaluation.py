@@ -198,10 +198,13 @@ def run_jobs(
     jobs: Sequence[Job],
     workers: int = 1,
     backend: str = "process",
-    progress: bool = True,
+    progress: bool | None = True,
     desc: str = "runs",
 ) -> list[RunResult]:
-    """Run ``jobs`` on ``backend`` with ``workers`` parallel workers; results in job order."""
+    """Run ``jobs`` on ``backend`` with ``workers`` parallel workers; results in job order.
+
+    ``progress``: show a bar (True), none (False), or one only when stderr is a terminal (None,
+    what the CLI uses)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     if workers < 1:
@@ -209,7 +212,7 @@ def run_jobs(
     jobs = list(jobs)
     if not jobs:
         return []
-    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
+    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=None if progress is None else not progress)
     try:
         if backend == "ray":
             return _run_ray(jobs, workers, bar)
@@ -257,6 +260,39 @@ def _run_ray(jobs: list[Job], workers: int, bar: tqdm) -> list[RunResult]:
             results[pending.pop(ref)] = ray.get(ref)
             bar.update()
     return results
+
+
+def env_options(env_id: str) -> tuple[str, ...]:
+    """The keyword arguments ``gym.make(env_id, ...)`` accepts (its constructor's, with those of
+    :class:`envs.base.PlanarNavEnv` when it passes ``**kwargs`` on), plus gymnasium's own."""
+    import inspect
+
+    import gymnasium as gym
+
+    import envs  # noqa: F401  (registers the ids)
+    from envs.base import PlanarNavEnv
+
+    entry = gym.spec(env_id).entry_point
+    cls = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    names: set[str] = set()
+    for klass in (cls, PlanarNavEnv):
+        params = inspect.signature(klass.__init__).parameters
+        names |= {n for n, p in params.items() if n != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+        if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
+            break
+    return tuple(sorted(names | {"max_episode_steps", "disable_env_checker"}))
+
+
+def check_env_args(env_kwargs: dict, env_ids: Iterable[str]) -> None:
+    """``ValueError`` naming every key of ``env_kwargs`` that one of ``env_ids`` does not take,
+    with the ones it does take."""
+    for env_id in env_ids:
+        valid = env_options(env_id)
+        unknown = sorted(set(env_kwargs) - set(valid))
+        if unknown:
+            raise ValueError(
+                f"unknown env option(s) {', '.join(unknown)} for {env_id}; valid options: {', '.join(valid)}"
+            )
 
 
 def parse_env_args(items: Iterable[str]) -> dict:

@@ -87,7 +87,8 @@ class ProgressCallback(BaseCallback):
         self._bar: tqdm | None = None
 
     def _on_training_start(self) -> None:
-        self._bar = tqdm(total=self.total, desc=self.desc, unit="step", smoothing=0.05)
+        # disable=None: quiet when stderr is not a terminal (logs, CI); --no-progress drops the callback.
+        self._bar = tqdm(total=self.total, desc=self.desc, unit="step", smoothing=0.05, disable=None)
 
     def _on_step(self) -> bool:
         self._bar.update(self.num_timesteps - self._bar.n)

@@ -39,10 +39,9 @@ def test_console_script_is_installed():
     ],
 )
 def test_bad_arguments_name_the_problem(argv, message, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
-    assert message in capsys.readouterr().err
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
 
 
 def test_lturn_table_one_every_geometry_collision_free(tmp_path, capsys):
@@ -75,8 +74,7 @@ def test_short_forest_sweep_writes_tables_ii_and_iii(tmp_path, capsys):
 
 def test_ray_backend_without_ray_is_a_clear_error(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)
-    with pytest.raises(SystemExit):
-        main(["forest", "--runs", "1", "--backend", "ray", "--max-steps", "5", "--out", str(tmp_path)])
+    assert main(["forest", "--runs", "1", "--backend", "ray", "--max-steps", "5", "--out", str(tmp_path)]) == 2
     assert "pip install 'sos-nav[cluster]'" in capsys.readouterr().err
 
 
@@ -107,7 +105,7 @@ def test_track_on_a_built_in_world_and_on_a_png_map(tmp_path, capsys):
         ("t,x,y,yaw\n0,0.6,0.5,0\n0,1.0,0.5,0\n", [], "line 3: time"),
         ("t,x,y\n0,0.6,0.5\n1,1.0,0.5\n", [], "missing column"),
         ("t,x,y,yaw\n0,0.6,0.5,0\n1,nan,0.5,0\n", [], "line 3: NaN in x"),
-        ("t,x,y,yaw\n0,0.6,0.5,0\n1,1.0,0.5,0\n", ["--map", "m.png"], "needs --resolution"),
+        ("t,x,y,yaw\n0,0.6,0.5,0\n1,1.0,0.5,0\n", ["--map", "m.png"], "needs its resolution"),
         ("t,x,y,yaw\n0,0.6,0.5,0\n1,1.0,0.5,0\n", ["--map", "m.png", "--resolution", "0"], "resolution"),
     ],
 )
@@ -117,7 +115,6 @@ def test_track_bad_input_names_the_line_or_option(tmp_path, monkeypatch, capsys,
     from envs import OccupancyMap
 
     OccupancyMap(np.zeros((10, 10)), 0.1).save_png(tmp_path / "m.png")
-    with pytest.raises(SystemExit) as exc:
-        main(["track", "--trajectory", "ref.csv", *(extra or ["--world", "lturn"])])
-    assert exc.value.code == 2
-    assert message in capsys.readouterr().err
+    assert main(["track", "--trajectory", "ref.csv", *(extra or ["--world", "lturn"])]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
