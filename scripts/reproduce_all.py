@@ -179,6 +179,13 @@ PARTS: tuple[Part, ...] = (
         2,
     ),
     Part(
+        "office",
+        "a user's office floor plan: sparse waypoints, doors, refusals, chattering, Map-v0, ROS map.yaml",
+        ("scripts/office_acceptance.py", "--out", "{out}"),
+        ("office.md",),
+        2,
+    ),
+    Part(
         "ppo",
         "PPO with and without the filter (both arms in parallel)",
         (
