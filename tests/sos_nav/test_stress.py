@@ -135,10 +135,9 @@ def test_a_bad_scenario_fails_before_any_run():
     ],
 )
 def test_cli_bad_arguments_name_the_problem(argv, message, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["stress", *argv])
-    assert exc.value.code == 2
-    assert message in capsys.readouterr().err
+    assert main(["stress", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
 
 
 def test_cli_help_and_list(capsys):
