@@ -1,6 +1,6 @@
 """Regenerate every report that README.md and BENCHMARKS.md cite, into ``docs/results/``.
 
-    python scripts/reproduce_all.py                       # everything (make reproduce), ~50 min on 2 cores
+    python scripts/reproduce_all.py                       # everything (make reproduce), about 2 hours on 2 cores
     python scripts/reproduce_all.py --only forest,a1      # some parts
     python scripts/reproduce_all.py --list                # the parts, their commands and typical wall times
 

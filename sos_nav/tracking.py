@@ -21,13 +21,15 @@ switches when
 * the robot is more than ``max_lag`` metres from the time-indexed reference, after ``min_dwell``
   seconds in time mode,
 
-and returns to time mode, after ``min_dwell`` seconds in catch-up, once the reference ahead is
-clear and the robot has caught up: within ``max_lag`` of the time-indexed reference and either
-within ``resume_lag`` of it or as far along the path (so that resuming never re-triggers
-catch-up the next step: that contradiction made the modes alternate every step when the final
-pose was unreachable). Catch-up never runs ahead of the clock: a robot more than ``max_lead``
-metres (along the path) ahead of the time-indexed reference **waits** at the pose where it
-started waiting until the clock is less than ``max_lead / 2`` behind. After the trajectory's
+and returns to time mode once the reference ahead is clear and the robot has caught up: at
+once when it is within ``resume_lag`` of the time-indexed reference, or, after ``min_dwell``
+seconds in catch-up, when it is as far along the path. Time mode in turn leaves on the lag only
+after ``min_dwell`` seconds, so a robot that resumes while still off to the side (it went round
+an obstacle) gets that long to converge instead of bouncing back at once (resuming and leaving
+in the same step made the modes alternate every 20 ms when the final pose was unreachable).
+Catch-up never runs ahead of the clock: a robot more than ``max_lead`` metres (along the path)
+ahead of the time-indexed reference **waits** at the pose where it started waiting until the
+clock is less than ``max_lead / 2`` behind. After the trajectory's
 last time the reference is its final pose; the run ends when the robot is within
 ``goal_tolerance`` (and ``goal_yaw_tolerance``) of it, at a fall of a legged robot, after
 ``timeout`` more seconds, or when it has made no progress (5 cm closer to the final pose or
@@ -431,9 +433,10 @@ class _ModeSwitch:
     Chattering came from two conditions that contradicted each other: catch-up resumed time
     mode as soon as the robot was as far along the path as the clock, while time mode left
     again at once when the robot was still more than ``max_lag`` away (an unreachable final
-    pose gives exactly that, every step). Now a resume needs the lag below ``max_lag`` too, a
-    mode is kept ``min_dwell`` seconds (a blocked reference still leaves time mode at once), and
-    waiting and holding keep one fixed pose instead of the robot's drifting own.
+    pose gives exactly that, every step). Now every switch but two waits out ``min_dwell``: a
+    blocked reference leaves time mode at once, and a robot back within ``resume_lag`` resumes
+    at once (inside the band that time mode keeps). Waiting and holding keep one fixed pose
+    instead of the robot's drifting own.
     """
 
     def __init__(self, opts: TrackingOptions, trajectory: ReferenceTrajectory, line: Polyline, t0: float, pose):
@@ -481,10 +484,14 @@ class _ModeSwitch:
             if blocked or (dwelt and lag > opts.max_lag):
                 return self._set(CATCH_UP, t, pose)
             return TIME
+        # Caught up (within resume_lag, inside the max_lag band time mode keeps) resumes at once;
+        # the weaker "as far along the path" and the catch-up / wait switches wait out the dwell.
+        if not blocked and lag <= opts.resume_lag:
+            return self._set(TIME, t, pose)
         if not dwelt:
             return self.mode
         lead = self.line.project(pose.translation)[0] - self.line.project(ref.translation)[0]  # m along the path
-        if not blocked and lag <= opts.max_lag and (lag <= opts.resume_lag or lead >= 0.0):
+        if not blocked and lead >= 0.0:
             return self._set(TIME, t, pose)
         if self.mode == WAIT:
             return WAIT if lead > 0.5 * opts.max_lead else self._set(CATCH_UP, t, pose)
