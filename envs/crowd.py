@@ -27,8 +27,9 @@ __all__ = ["CrowdEnv", "check_crowd_options", "crowd_world"]
 def check_crowd_options(
     length, width, n_pillars, pillar_radius, n_benches=(1, 3), bench_size=((1.2, 1.8), (0.4, 0.5)),
     min_gap=1.0, clear_radius=1.5, **_,
-) -> None:  # fmt: skip
-    """Raise :class:`~sos_safety.ConfigError` naming the first invalid plaza option."""
+) -> tuple:  # fmt: skip
+    """Raise :class:`~sos_safety.ConfigError` naming the first invalid plaza option; else the
+    options as numbers, ``(L, W, (p0, p1), (b0, b1), (r0, r1), ((l0, l1), (w0, w1)), gap, clear)``."""
     try:
         L, W = float(length), float(width)
         p0, p1 = (int(v) for v in n_pillars)
@@ -54,6 +55,7 @@ def check_crowd_options(
         raise ConfigError(f"clear_radius must be a positive number, got {clear_radius!r}")
     if 2 * (max(r1, math.hypot(l1, w1) / 2) + gap) >= W:
         raise ConfigError(f"pillar_radius, bench_size and min_gap leave no room across a {W} m wide plaza")
+    return L, W, (p0, p1), (b0, b1), (r0, r1), ((l0, l1), (w0, w1)), gap, clear
 
 
 def _box_polygon(box: np.ndarray) -> np.ndarray:
@@ -126,13 +128,9 @@ def crowd_world(
     ``(1, width / 2)`` and goal ``(length - 1, width / 2)`` face +x; the global path is the
     straight line between them.
     """
-    check_crowd_options(length, width, n_pillars, pillar_radius, n_benches, bench_size, min_gap, clear_radius)
-    L, W = float(length), float(width)
-    p0, p1 = (int(v) for v in n_pillars)
-    b0, b1 = (int(v) for v in n_benches)
-    r0, r1 = (float(v) for v in pillar_radius)
-    (l0, l1), (w0, w1) = ((float(a), float(b)) for a, b in bench_size)
-    gap, clear = float(min_gap), float(clear_radius)
+    L, W, (p0, p1), (b0, b1), (r0, r1), ((l0, l1), (w0, w1)), gap, clear = check_crowd_options(
+        length, width, n_pillars, pillar_radius, n_benches, bench_size, min_gap, clear_radius
+    )
     start, goal = Pose2D(1.0, W / 2, 0.0), Pose2D(L - 1.0, W / 2, 0.0)
     ends = np.array([[start.x, start.y], [goal.x, goal.y]])
     t = WALL_THICKNESS
