@@ -376,8 +376,7 @@ def track(
             ranges = np.asarray(obs[: len(angles)], dtype=float)
             hit = ranges < max_range - 1e-6
             points = pose.transform(np.stack([np.cos(angles[hit]), np.sin(angles[hit])], axis=1) * ranges[hit, None])
-            progress = u._planner.progress(pose.translation) if u._planner is not None else None
-            mode = modes.update(t, pose, points, footprint, progress)
+            mode = modes.update(t, pose, points, footprint, info["progress"])  # arc length on the global path
             t_next = t + dt
             u.set_reference(trajectory.sample(t_next + dt) if mode == TIME else modes.hold_pose)
             obs, _, terminated, truncated, info = env.step(action)
@@ -416,15 +415,17 @@ def track(
 
 
 def _check_inside(trajectory: ReferenceTrajectory, bounds) -> None:
+    """The samples, then the interpolated path between them (a screw arc can bulge out)."""
     x0, x1, y0, y1 = bounds
-    P = trajectory.positions
-    outside = np.flatnonzero((P[:, 0] < x0) | (P[:, 0] > x1) | (P[:, 1] < y0) | (P[:, 1] > y1))
-    if len(outside):
-        k = int(outside[0])
-        raise InputError(
-            f"trajectory sample {k} at ({P[k, 0]:.3f}, {P[k, 1]:.3f}) is outside the world, which spans "
-            f"x [{x0:.3f}, {x1:.3f}] and y [{y0:.3f}, {y1:.3f}] m (for a map: check its resolution and origin)"
-        )
+    spans = f"the world, which spans x [{x0:.3f}, {x1:.3f}] and y [{y0:.3f}, {y1:.3f}] m"
+    for what, P in (("sample", trajectory.positions), ("path", trajectory.path_points(0.05))):
+        outside = np.flatnonzero((P[:, 0] < x0) | (P[:, 0] > x1) | (P[:, 1] < y0) | (P[:, 1] > y1))
+        if len(outside):
+            k = int(outside[0])
+            where = f"trajectory sample {k} at" if what == "sample" else "the trajectory's path between samples reaches"
+            raise InputError(
+                f"{where} ({P[k, 0]:.3f}, {P[k, 1]:.3f}), outside {spans} (for a map: check its resolution and origin)"
+            )
 
 
 class _ModeSwitch:

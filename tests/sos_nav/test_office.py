@@ -125,3 +125,13 @@ def test_cli_plain_negative_origin_and_robot_forms():
     assert "outside the world" in last and "x [-30.000, -10.000]" in last and "y [-1.500, 10.500]" in last
     # the sparse-waypoint warning came first, as one logged line
     assert sum("screw interpolation" in line for line in out.stderr.splitlines()) == 1
+
+
+def test_a_path_that_bulges_off_the_map_between_samples_is_refused(office):
+    """Both samples are on the map; the screw arc between them (the yaw turning by 3 rad over a
+    16 m chord: radius 8.0 m, sagitta 7.5 m) leaves it to the south."""
+    ref = ReferenceTrajectory([0.0, 60.0], [(2.0, 1.0, 0.0), (18.0, 1.0, 3.0)])
+    lowest = ref.path_points(0.05)[:, 1].min()
+    assert lowest < -6.0
+    with pytest.raises(ValueError, match="path between samples reaches .* outside the world"):
+        track(ref, "office", occupancy_map=office, progress=False)
