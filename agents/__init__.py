@@ -8,12 +8,28 @@
   certified.
 * :class:`CircleCBFAgent` (:mod:`agents.circle_cbf`): a control-barrier-function QP with the
   footprint covered by one or three circles; not certified.
+* :class:`DWAAgent` (:mod:`agents.dwa`): the Dynamic Window Approach with DWB's critics and
+  footprint collision checking against a local costmap of the scan (:mod:`agents.costmap`);
+  not certified.
+* :class:`MPPIAgent` (:mod:`agents.mppi`): Model Predictive Path Integral control with nav2
+  MPPI's critics and a footprint collision critic on the same costmap; not certified.
 * :mod:`agents.rl` (needs the ``rl`` extra): stable-baselines3 PPO and SAC on the forest, trained
   with and without :class:`sos_safety.SafetyFilter`.
 """
 
 from .circle_cbf import CircleCBFAgent
+from .dwa import DWAAgent, DWAParams
+from .mppi import MPPIAgent, MPPIParams
 from .rmp import RMPAgent
 from .sos_tracker import SOSTrackerAgent, tracker_config
 
-__all__ = ["CircleCBFAgent", "RMPAgent", "SOSTrackerAgent", "tracker_config"]
+__all__ = [
+    "CircleCBFAgent",
+    "DWAAgent",
+    "DWAParams",
+    "MPPIAgent",
+    "MPPIParams",
+    "RMPAgent",
+    "SOSTrackerAgent",
+    "tracker_config",
+]

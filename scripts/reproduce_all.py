@@ -64,11 +64,38 @@ PARTS: tuple[Part, ...] = (
         0.5,
     ),
     Part(
+        "peers_tuning",
+        "the DWA and MPPI tuning sweep on held-out forests (seeds 100-102)",
+        ("scripts/tune_peers.py", "--seeds", "3", "--workers", "2", "--out", "{out}"),
+        ("peers_tuning.md", "peers_tuning.csv"),
+        17,
+    ),
+    Part(
         "forest",
-        "Tables II and III: 30 forests, every method",
+        "Tables II and III: 30 forests, every method (ours, the RMP presets, the circle CBF, DWA, MPPI)",
         ("sos-nav", "forest", "--runs", "30", "--workers", "2", "--out", "{out}", "--name", "forest", "--no-progress"),
         ("forest.md", "forest.csv", "forest.png"),
-        28,
+        62,
+    ),
+    Part(
+        "lturn_peers",
+        "the L-turn, every geometry: ours beside RMP, the circle CBF, DWA and MPPI",
+        (
+            "sos-nav", "lturn", "--methods", "sos,rmp_aggressive,cbf,dwa,mppi", "--out", "{out}",
+            "--name", "lturn_peers", "--no-progress",
+        ),  # fmt: skip
+        ("lturn_peers.md", "lturn_peers.csv", "lturn_peers.png"),
+        3,
+    ),
+    Part(
+        "a1_peers",
+        "the walking A1 through 10 rooms (seeds 0-9): ours beside DWA and MPPI",
+        (
+            "sos-nav", "a1", "--runs", "10", "--methods", "sos,dwa,mppi", "--workers", "2", "--out", "{out}",
+            "--name", "indoor_a1_peers", "--no-progress",
+        ),  # fmt: skip
+        ("indoor_a1_peers.md", "indoor_a1_peers.csv", "indoor_a1_peers.png"),
+        6,
     ),
     Part(
         "a1",
@@ -170,6 +197,16 @@ PARTS: tuple[Part, ...] = (
         ),  # fmt: skip
         tuple(f"stress/matrix{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
         25,
+    ),
+    Part(
+        "stress_peers",
+        "the whole fault matrix for DWA and MPPI (the same scenarios and seeds as stress_matrix)",
+        (
+            "sos-nav", "stress", "--scenarios", "all", "--methods", "dwa,mppi", "--seeds", "0-1",
+            "--workers", "2", "--out", "{out}/stress", "--name", "matrix_peers", "--no-progress",
+        ),  # fmt: skip
+        tuple(f"stress/matrix_peers{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
+        40,
     ),
     Part(
         "a1_push",

@@ -93,6 +93,20 @@ def _cbf3(env):
     return CircleCBFAgent.for_env(env, circles=3)
 
 
+@_register("dwa", "DWA (footprint)")
+def _dwa(env):
+    from agents import DWAAgent
+
+    return DWAAgent.for_env(env)
+
+
+@_register("mppi", "MPPI (footprint)")
+def _mppi(env):
+    from agents import MPPIAgent
+
+    return MPPIAgent.for_env(env)
+
+
 BACKENDS = ("process", "ray")
 
 

@@ -34,7 +34,7 @@ from .reports import write_csv as _write_csv
 logger = logging.getLogger(__name__)
 
 LTURN_ROBOTS = ("triangle", "diamond", "hexagon", "ellipse", "rectangle")
-FOREST_METHODS = ("sos", "sos_paper", "rmp_conservative", "rmp_aggressive", "cbf")
+FOREST_METHODS = ("sos", "sos_paper", "rmp_conservative", "rmp_aggressive", "cbf", "dwa", "mppi")
 
 
 @dataclass

@@ -29,7 +29,7 @@ def test_jobs_are_validated():
 
 
 def test_every_method_has_a_label_and_builds():
-    assert set(METHODS) == {"sos", "sos_paper", "rmp_conservative", "rmp_aggressive", "cbf", "cbf3"}
+    assert set(METHODS) == {"sos", "sos_paper", "rmp_conservative", "rmp_aggressive", "cbf", "cbf3", "dwa", "mppi"}
     for name in METHODS:
         r = run_job(Job("lturn", name, "rectangle", 0, max_steps=5))
         assert r.metrics["steps"] == 5 and len(r.poses) == 6

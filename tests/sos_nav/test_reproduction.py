@@ -28,3 +28,12 @@ def test_indoor_a1_20_rooms(tmp_path):
     assert s["collisions"][1] == 0 and s["falls"] == 0 and s["collision_free_success_rate"] == 1.0
     assert s["uncertified"] == 0 and s["false_claims"] == 0
     assert s["average_speed"] >= 0.4  # the paper's real A1
+
+
+def test_forest_30_runs_dwa_and_mppi_reach_the_goal_in_80_percent(tmp_path):
+    """Issue 18's acceptance line for the footprint-aware peers (their tuning: scripts/tune_peers.py)."""
+    report = reproduce_forest(30, ("dwa", "mppi"), workers=2, out=tmp_path, progress=False)
+    stats = {m: summarize(rs) for m, rs in group_by(report.results, "method").items()}
+    for method in ("dwa", "mppi"):
+        assert stats[method]["success_rate"] >= 0.8, method
+        assert stats[method]["false_claims"] == 0  # they never claim a certificate
