@@ -13,7 +13,8 @@ Every update (``rate_hz``, the command held in between):
    a ``vx_samples x vy_samples x vtheta_samples`` lattice (DWB's defaults, 20 x 5 x 20), plus
    the zero twist, which always lies in the window when braking is allowed (Fox's admissible
    velocities need a way to stop).
-2. **Trajectories.** Each sample is held for ``sim_time`` seconds (1.7) and its poses taken
+2. **Trajectories.** Each sample is held for ``sim_time`` seconds (1.0; DWB's default is 1.7,
+   which crossed the held-out forests of the tuning sweep slower) and its poses taken
    every ``time_step`` (0.05 s: at the speed limits that is 2.5 cm and 0.05 rad, DWB's linear and
    angular granularity are 5 cm and 0.025 rad), in closed form (the SE(2) exponential).
 3. **Critics** (DWB's, lower is better, each ``scale x raw``). DWB measures distances in
@@ -82,7 +83,7 @@ class DWAParams:
     """DWB's parameters (defaults from nav2's DWB documentation unless said otherwise)."""
 
     rate_hz: float = 10.0  # nav2's controller server runs at 20 Hz; 10 Hz as our other baselines (tuning sweep)
-    sim_time: float = 1.7
+    sim_time: float = 1.0  # DWB: 1.7 s; 1.0 s crossed the held-out forests faster (tuning sweep)
     time_step: float = 0.05
     vx_samples: int = 20
     vy_samples: int = 5

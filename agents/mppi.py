@@ -34,8 +34,9 @@ Every update (``rate_hz``, the command held in between) it keeps a control seque
      nav2 uses a path point a few cells beyond the trajectories' reach);
    * ``PathAngleCritic`` (2): farther than 0.5 m from the goal, the heading error to the
      reference's yaw (nav2's ``use_path_orientations``: this robot must turn to fit gaps);
-   * ``TwirlingCritic`` (10, holonomic robots): ``|omega|``, off within the goal checker's
-     ``xy_goal_tolerance`` (0.25 m) as in nav2, so the robot can turn to the goal's yaw;
+   * ``TwirlingCritic`` (nav2: 10 for holonomic robots; here 0, which crossed the held-out
+     forests of the tuning sweep faster and closer to the path): ``|omega|``, off within the
+     goal checker's ``xy_goal_tolerance`` (0.25 m) as in nav2;
    * the control cost ``gamma sum_t u_t^T Sigma^{-1} eps_t`` (``gamma = 0.015``).
 
 5. **Update** ``U <- sum_i w_i V_i`` with ``w = softmax(-(S - min S) / temperature)``
@@ -98,7 +99,7 @@ class MPPIParams:
     path_follow_threshold: float = 1.4
     path_angle_weight: float = 2.0
     path_angle_threshold: float = 0.5
-    twirling_weight: float = 10.0
+    twirling_weight: float = 0.0  # nav2: 10; off crossed the held-out forests faster (tuning sweep)
     xy_goal_tolerance: float = 0.25  # the goal checker's: TwirlingCritic is off within it
     padding: float = 0.03  # footprint_padding (nav2: 0.01); > half the outline spacing, see agents.costmap
     inflation_radius: float = 0.33  # nav2: 0.55 m from the centre of a 0.22 m-radius robot; here from the outline
