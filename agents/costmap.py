@@ -93,10 +93,10 @@ def integrate_twists(twists: np.ndarray, dt: float, start: np.ndarray | None = N
     for k in range(T):
         vx, vy, w = U[:, k, 0], U[:, k, 1], U[:, k, 2]
         th = w * dt
-        small = np.abs(th) < 1e-9
+        small = np.abs(th) < 1e-4  # Taylor below: 1 - cos(th) cancels in floating point
         safe = np.where(small, 1.0, th)
         a = np.where(small, 1.0 - th * th / 6.0, np.sin(safe) / safe)  # sin(th)/th
-        b = np.where(small, th / 2.0, (1.0 - np.cos(safe)) / safe)  # (1 - cos th)/th
+        b = np.where(small, th / 2.0 - th**3 / 24.0, 2.0 * np.sin(0.5 * safe) ** 2 / safe)  # (1 - cos th)/th
         dx, dy = (a * vx - b * vy) * dt, (b * vx + a * vy) * dt
         c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
         pose[:, 0] += c * dx - s * dy

@@ -56,16 +56,15 @@ certifies the command against the free region (``certified=False``).
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from sos_safety import InputError, Pose2D, Shape
+from sos_safety import Pose2D, Shape
 from sos_safety.geometry import wrap_angle
 
-from .costmap import LocalCostmap, inflation_cost, integrate_twists
-from .sampling import HeldCommand, LocalView, local_view, path_distance
+from .costmap import inflation_cost, integrate_twists
+from .sampling import LocalView, SamplingAgent, check_params, path_distance
 
 #: nav2's default local costmap resolution: DWB's distance critics count cells of this size.
 DWB_CELL = 0.05
@@ -107,13 +106,7 @@ class DWAParams:
     cost_scaling_factor: float = 3.0
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise InputError(f"DWA parameter {f.name} must be a finite number >= 0, got {value!r}")
-        for name in ("rate_hz", "sim_time", "time_step", "vx_samples", "vy_samples", "vtheta_samples"):
-            if getattr(self, name) <= 0:
-                raise InputError(f"DWA parameter {name} must be positive, got {getattr(self, name)!r}")
+        check_params(self, "DWA", ("rate_hz", "sim_time", "time_step", "vx_samples", "vy_samples", "vtheta_samples"))
 
 
 @dataclass
@@ -131,7 +124,7 @@ class DWADiagnostics:
     scores: dict = field(default_factory=dict)  # the chosen sample's critic scores
 
 
-class DWAAgent:
+class DWAAgent(SamplingAgent):
     """Footprint-aware DWA on the env's lidar and reference (see the module docstring).
 
     Args:
@@ -140,7 +133,12 @@ class DWAAgent:
         low, high: action box ``(v_x, v_y, omega)``.
         params: :class:`DWAParams`.
         control_dt: the env's step (the command is held ``1 / (rate_hz control_dt)`` steps).
+
+    ``DWAAgent.for_env(env, **overrides)`` builds one for a sos-nav env, ``overrides`` naming
+    :class:`DWAParams` fields.
     """
+
+    Params = DWAParams
 
     def __init__(
         self,
@@ -152,31 +150,10 @@ class DWAAgent:
         params: DWAParams | None = None,
         control_dt: float | None = None,
     ):
-        self.params = p = DWAParams() if params is None else params
-        self.angles, self.lidar_range = np.asarray(angles, dtype=float), float(lidar_range)
-        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        self.v_max = float(min(self.high[0], -self.low[0], self.high[1], -self.low[1]))
-        reach = p.sim_time * (self.v_max + float(robot.radius) * float(max(self.high[2], -self.low[2])))
-        half = reach + robot.radius + p.inflation_radius + 0.2
-        self.costmap = LocalCostmap(robot, half_size=half, cutoff=p.inflation_radius)
-        self.hold = HeldCommand(p.rate_hz, control_dt)
+        p = DWAParams() if params is None else params
+        super().__init__(robot, angles, lidar_range, low, high, p, control_dt, horizon=p.sim_time)
         self._times = np.arange(1, int(round(p.sim_time / p.time_step)) + 1) * p.time_step
         self.reset()
-
-    @classmethod
-    def for_env(cls, env, **params) -> DWAAgent:
-        """An agent matched to a sos-nav env (its robot, lidar, limits and step); ``params``
-        override :class:`DWAParams` fields."""
-        u = env.unwrapped
-        return cls(
-            u.robot,
-            u._lidar.angles,
-            u.lidar_range,
-            u.action_space.low,
-            u.action_space.high,
-            replace(DWAParams(), **params),
-            control_dt=u.control_dt,
-        )
 
     def reset(self) -> None:
         """Forget the held command and the oscillation state (call at the start of an episode)."""
@@ -285,20 +262,9 @@ class DWAAgent:
         )
         return V[best].copy(), diag
 
-    def predict(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, DWADiagnostics]:
-        """The DWA command for one observation; between updates the held one (``status="held"``)."""
-        if not self.hold.due():
-            action, diag = self.hold.held
-            return action.copy(), replace(diag, solve_time=None, map_time=None, status="held")
-        t0 = time.perf_counter()
-        view = local_view(obs, info, self.angles, self.lidar_range)
-        self.costmap.update(view.points)
-        t1 = time.perf_counter()
+    def plan(self, view: LocalView, info: dict) -> tuple[np.ndarray, DWADiagnostics]:
         action, diag = self.choose(view)
-        t2 = time.perf_counter()
         odom = info.get("odometry_pose", info.get("pose"))
         odom = Pose2D.coerce(odom, "info['odometry_pose']") if odom is not None else Pose2D(0.0, 0.0, 0.0)
         self._update_oscillation(action, np.array([odom.x, odom.y, odom.yaw]))
-        diag = replace(diag, solve_time=t2 - t1, map_time=t1 - t0)
-        self.hold.held = (action, diag)
-        return action.copy(), diag
+        return action, diag

@@ -56,16 +56,15 @@ the free region (``certified=False``).
 from __future__ import annotations
 
 import math
-import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from sos_safety import InputError, Shape
+from sos_safety import Shape
 from sos_safety.geometry import wrap_angle
 
-from .costmap import LETHAL_COST, LocalCostmap, inflation_cost, integrate_twists
-from .sampling import HeldCommand, LocalView, local_view, path_distance
+from .costmap import LETHAL_COST, inflation_cost, integrate_twists
+from .sampling import LocalView, SamplingAgent, check_params, path_distance
 
 
 @dataclass(frozen=True)
@@ -106,27 +105,9 @@ class MPPIParams:
     cost_scaling_factor: float = 3.0
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise InputError(f"MPPI parameter {f.name} must be a finite number >= 0, got {value!r}")
-        for name in (
-            "rate_hz",
-            "batch_size",
-            "time_steps",
-            "model_dt",
-            "temperature",
-            "trajectory_point_step",
-            "path_align_point_step",
-            "vx_std",
-            "vy_std",
-            "wz_std",
-        ):
-            if getattr(self, name) <= 0:
-                raise InputError(f"MPPI parameter {name} must be positive, got {getattr(self, name)!r}")
-        for name in ("batch_size", "time_steps", "trajectory_point_step", "path_align_point_step"):
-            if int(getattr(self, name)) != getattr(self, name):
-                raise InputError(f"MPPI parameter {name} must be an integer, got {getattr(self, name)!r}")
+        integers = ("batch_size", "time_steps", "trajectory_point_step", "path_align_point_step")
+        positive = (*integers, "rate_hz", "model_dt", "temperature", "vx_std", "vy_std", "wz_std")
+        check_params(self, "MPPI", positive, integers)
 
 
 @dataclass
@@ -142,7 +123,7 @@ class MPPIDiagnostics:
     certified: bool = False
 
 
-class MPPIAgent:
+class MPPIAgent(SamplingAgent):
     """Footprint-aware MPPI on the env's lidar and reference (see the module docstring).
 
     Args:
@@ -152,7 +133,12 @@ class MPPIAgent:
         params: :class:`MPPIParams`.
         control_dt: the env's step (the command is held ``1 / (rate_hz control_dt)`` steps).
         seed: seeds the sampling noise at every :meth:`reset` (same seed, same episode).
+
+    ``MPPIAgent.for_env(env, seed=0, **overrides)`` builds one for a sos-nav env, ``overrides``
+    naming :class:`MPPIParams` fields.
     """
+
+    Params = MPPIParams
 
     def __init__(
         self,
@@ -165,34 +151,11 @@ class MPPIAgent:
         control_dt: float | None = None,
         seed: int = 0,
     ):
-        self.params = p = MPPIParams() if params is None else params
-        self.angles, self.lidar_range = np.asarray(angles, dtype=float), float(lidar_range)
-        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
-        self.v_max = float(min(self.high[0], -self.low[0], self.high[1], -self.low[1]))
-        horizon = p.time_steps * p.model_dt
-        reach = horizon * (self.v_max + float(robot.radius) * float(max(self.high[2], -self.low[2])))
-        half = min(reach, self.lidar_range) + robot.radius + p.inflation_radius + 0.2
-        self.costmap = LocalCostmap(robot, half_size=half, cutoff=p.inflation_radius)
-        self.hold = HeldCommand(p.rate_hz, control_dt)
+        p = MPPIParams() if params is None else params
+        super().__init__(robot, angles, lidar_range, low, high, p, control_dt, horizon=p.time_steps * p.model_dt)
         self.sigma = np.array([p.vx_std, p.vy_std, p.wz_std])
         self.seed = int(seed)
         self.reset()
-
-    @classmethod
-    def for_env(cls, env, seed: int = 0, **params) -> MPPIAgent:
-        """An agent matched to a sos-nav env (its robot, lidar, limits and step); ``params``
-        override :class:`MPPIParams` fields."""
-        u = env.unwrapped
-        return cls(
-            u.robot,
-            u._lidar.angles,
-            u.lidar_range,
-            u.action_space.low,
-            u.action_space.high,
-            replace(MPPIParams(), **params),
-            control_dt=u.control_dt,
-            seed=seed,
-        )
 
     def reset(self) -> None:
         """Zero the control sequence, forget the held command and reseed the noise."""
@@ -289,17 +252,5 @@ class MPPIAgent:
         )
         return self.U[0].copy(), diag
 
-    def predict(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, MPPIDiagnostics]:
-        """The MPPI command for one observation; between updates the held one (``status="held"``)."""
-        if not self.hold.due():
-            action, diag = self.hold.held
-            return action.copy(), replace(diag, solve_time=None, map_time=None, status="held")
-        t0 = time.perf_counter()
-        view = local_view(obs, info, self.angles, self.lidar_range)
-        self.costmap.update(view.points)
-        t1 = time.perf_counter()
-        action, diag = self.optimize(view)
-        t2 = time.perf_counter()
-        diag = replace(diag, solve_time=t2 - t1, map_time=t1 - t0)
-        self.hold.held = (action, diag)
-        return action.copy(), diag
+    def plan(self, view: LocalView, info: dict) -> tuple[np.ndarray, MPPIDiagnostics]:
+        return self.optimize(view)

@@ -5,13 +5,16 @@ held between updates, and the path-distance critic's geometry."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, fields, replace
+from typing import Any, ClassVar
 
 import numpy as np
 
-from sos_safety import InputError, Pose2D
+from sos_safety import InputError, Pose2D, Shape
 
-from .costmap import scan_points
+from .costmap import LocalCostmap, scan_points
 from .fields import check_observation
 
 
@@ -82,3 +85,80 @@ class HeldCommand:
         due = self.held is None or self.calls % self.steps == 0
         self.calls += 1
         return due
+
+
+def check_params(params: Any, what: str, positive: Iterable[str], integers: Iterable[str] = ()) -> None:
+    """Every field of the dataclass ``params`` a finite number ``>= 0``; those named ``positive``
+    above 0 and those named ``integers`` whole; raises :class:`~sos_safety.InputError` naming it."""
+    for f in fields(params):
+        value = getattr(params, f.name)
+        if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            raise InputError(f"{what} parameter {f.name} must be a finite number >= 0, got {value!r}")
+    for name in positive:
+        if getattr(params, name) <= 0:
+            raise InputError(f"{what} parameter {name} must be positive, got {getattr(params, name)!r}")
+    for name in integers:
+        if int(getattr(params, name)) != getattr(params, name):
+            raise InputError(f"{what} parameter {name} must be an integer, got {getattr(params, name)!r}")
+
+
+class SamplingAgent:
+    """What DWA and MPPI share as agents: the env's lidar, limits and step, a local costmap
+    sized to the ``horizon`` their trajectories reach, and ``predict`` (the command recomputed
+    at ``params.rate_hz`` by :meth:`plan` and held in between, with ``status="held"`` and no
+    timings). Subclasses set ``Params`` (a dataclass with ``rate_hz`` and ``inflation_radius``)."""
+
+    Params: ClassVar[type]
+
+    def __init__(
+        self,
+        robot: Shape,
+        angles: np.ndarray,
+        lidar_range: float,
+        low: np.ndarray,
+        high: np.ndarray,
+        params: Any,
+        control_dt: float | None,
+        horizon: float,
+    ):
+        self.params = params
+        self.angles, self.lidar_range = np.asarray(angles, dtype=float), float(lidar_range)
+        self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+        self.v_max = float(min(self.high[0], -self.low[0], self.high[1], -self.low[1]))
+        reach = horizon * (self.v_max + float(robot.radius) * float(max(self.high[2], -self.low[2])))
+        half = min(reach, self.lidar_range) + robot.radius + params.inflation_radius + 0.2
+        self.costmap = LocalCostmap(robot, half_size=half, cutoff=params.inflation_radius)
+        self.hold = HeldCommand(params.rate_hz, control_dt)
+
+    @classmethod
+    def for_env(cls, env, **kwargs):
+        """An agent matched to a sos-nav env (its robot, lidar, limits and step); keyword
+        arguments that name ``Params`` fields override them, the others go to the constructor."""
+        u = env.unwrapped
+        names = {f.name for f in fields(cls.Params)}
+        params = replace(cls.Params(), **{k: v for k, v in kwargs.items() if k in names})
+        extra = {k: v for k, v in kwargs.items() if k not in names}
+        lidar = u._lidar
+        return cls(
+            u.robot, lidar.angles, u.lidar_range, u.action_space.low, u.action_space.high, params,
+            control_dt=u.control_dt, **extra,
+        )  # fmt: skip
+
+    def plan(self, view: LocalView, info: dict) -> tuple[np.ndarray, Any]:
+        """One update on the costmap of ``view``: the command and the diagnostics (a dataclass
+        with ``solve_time`` and ``map_time``, filled in by :meth:`predict`)."""
+        raise NotImplementedError
+
+    def predict(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, Any]:
+        """The command for one observation; between updates the held one (``status="held"``)."""
+        if not self.hold.due():
+            action, diag = self.hold.held
+            return action.copy(), replace(diag, solve_time=None, map_time=None, status="held")
+        t0 = time.perf_counter()
+        view = local_view(obs, info, self.angles, self.lidar_range)
+        self.costmap.update(view.points)
+        t1 = time.perf_counter()
+        action, diag = self.plan(view, info)
+        diag = replace(diag, solve_time=time.perf_counter() - t1, map_time=t1 - t0)
+        self.hold.held = (action, diag)
+        return action.copy(), diag
