@@ -65,10 +65,10 @@ PARTS: tuple[Part, ...] = (
     ),
     Part(
         "peers_tuning",
-        "the DWA and MPPI tuning sweep on held-out forests (seeds 100-102)",
-        ("scripts/tune_peers.py", "--seeds", "3", "--workers", "2", "--out", "{out}"),
+        "the DWA and MPPI tuning sweep on held-out forests (seeds 100-101)",
+        ("scripts/tune_peers.py", "--seeds", "2", "--workers", "2", "--out", "{out}"),
         ("peers_tuning.md", "peers_tuning.csv"),
-        17,
+        12,
     ),
     Part(
         "forest",
@@ -200,13 +200,13 @@ PARTS: tuple[Part, ...] = (
     ),
     Part(
         "stress_peers",
-        "the whole fault matrix for DWA and MPPI (the same scenarios and seeds as stress_matrix)",
+        "the whole fault matrix for DWA and MPPI (the scenarios of stress_matrix, its seed 0)",
         (
-            "sos-nav", "stress", "--scenarios", "all", "--methods", "dwa,mppi", "--seeds", "0-1",
+            "sos-nav", "stress", "--scenarios", "all", "--methods", "dwa,mppi", "--seeds", "0-0",
             "--workers", "2", "--out", "{out}/stress", "--name", "matrix_peers", "--no-progress",
         ),  # fmt: skip
         tuple(f"stress/matrix_peers{ext}" for ext in (".md", ".csv", "_runs.csv", ".png")),
-        40,
+        20,
     ),
     Part(
         "a1_push",

@@ -27,17 +27,22 @@ SETTINGS: tuple[tuple[str, str, dict, str], ...] = (
     (
         "dwa",
         "nav2 as shipped",
-        {"rate_hz": 20.0, "align_off_distance": 0.325, "padding": 0.01, "oscillation_reset_time": 1e9},
+        {"rate_hz": 20.0, "sim_time": 1.7, "align_off_distance": 0.325, "padding": 0.01, "oscillation_reset_time": 1e9},
         "DWB's defaults where ours differ",
     ),
     ("dwa", "align off at 0.325 m", {"align_off_distance": 0.325}, "DWB's rule for the alignment critics"),
-    ("dwa", "sim_time 1.0 s", {"sim_time": 1.0}, "shorter look-ahead"),
-    ("dwa", "sim_time 3.0 s", {"sim_time": 3.0}, "longer look-ahead"),
+    ("dwa", "sim_time 1.7 s", {"sim_time": 1.7}, "DWB's look-ahead"),
+    ("dwa", "sim_time 3.0 s", {"sim_time": 3.0}, "a longer look-ahead"),
     ("dwa", "padding 0.06 m", {"padding": 0.06}, "more margin"),
     ("mppi", "chosen", {}, "the settings of every other report"),
-    ("mppi", "nav2 as shipped", {"rate_hz": 20.0, "padding": 0.01}, "nav2's defaults where ours differ"),
+    (
+        "mppi",
+        "nav2 as shipped",
+        {"rate_hz": 20.0, "padding": 0.01, "twirling_weight": 10.0},
+        "nav2's defaults where ours differ",
+    ),
+    ("mppi", "twirling 10", {"twirling_weight": 10.0}, "nav2's twirling critic for holonomic robots"),
     ("mppi", "batch 2000", {"batch_size": 2000}, "more samples"),
-    ("mppi", "twirling 0", {"twirling_weight": 0.0}, "free rotation"),
     ("mppi", "padding 0.06 m", {"padding": 0.06}, "more margin"),
 )
 
