@@ -68,14 +68,14 @@ PARTS: tuple[Part, ...] = (
         "the DWA and MPPI tuning sweep on held-out forests (seeds 100-101)",
         ("scripts/tune_peers.py", "--seeds", "2", "--workers", "2", "--out", "{out}"),
         ("peers_tuning.md", "peers_tuning.csv"),
-        12,
+        15,
     ),
     Part(
         "forest",
         "Tables II and III: 30 forests, every method (ours, the RMP presets, the circle CBF, DWA, MPPI)",
         ("sos-nav", "forest", "--runs", "30", "--workers", "2", "--out", "{out}", "--name", "forest", "--no-progress"),
         ("forest.md", "forest.csv", "forest.png"),
-        62,
+        51,
     ),
     Part(
         "lturn_peers",
@@ -85,7 +85,7 @@ PARTS: tuple[Part, ...] = (
             "--name", "lturn_peers", "--no-progress",
         ),  # fmt: skip
         ("lturn_peers.md", "lturn_peers.csv", "lturn_peers.png"),
-        3,
+        2,
     ),
     Part(
         "a1_peers",
@@ -95,7 +95,7 @@ PARTS: tuple[Part, ...] = (
             "--name", "indoor_a1_peers", "--no-progress",
         ),  # fmt: skip
         ("indoor_a1_peers.md", "indoor_a1_peers.csv", "indoor_a1_peers.png"),
-        6,
+        5,
     ),
     Part(
         "a1",
