@@ -13,13 +13,21 @@ from sos_safety import Polygon, Polytope, se2_exp
 RECT = Polygon.rectangle(length=0.63, width=0.3)
 
 
-def brute_force_margin(robot: Polygon, region: Polytope, twist, dt: float, n: int = 2000) -> float:
-    """Smallest face slack of the robot's vertices at n + 1 poses along the motion (the start included)."""
+def brute_force_margin(robot: Polygon, region: Polytope, twist, dt: float, n: int = 2000) -> tuple[float, float]:
+    """Smallest face slack of the robot's vertices at n + 1 poses along the motion (the start included).
+
+    Also returns how far the sampled minimum can sit above the continuous one: a vertex at radius
+    r moves with speed at most |v| + |w| r and acceleration at most |w| (|v| + |w| r), so a face
+    slack between two samples h apart dips at most that acceleration times h^2 / 8 below them.
+    """
     worst = np.inf
     for t in np.linspace(0.0, dt, n + 1):
         pts = se2_exp(twist, t).transform(robot.vertices)
         worst = min(worst, float((region.b - pts @ region.A.T).min()))
-    return worst
+    radius = float(np.linalg.norm(robot.vertices, axis=1).max())
+    wz = abs(twist[2])
+    acceleration = wz * (float(np.hypot(twist[0], twist[1])) + wz * radius)
+    return worst, acceleration * (dt / n) ** 2 / 8.0
 
 
 @settings(max_examples=300, deadline=None)
@@ -34,10 +42,11 @@ def test_command_check_is_sound_and_tight_against_a_dense_sweep(half, twist, dt)
         np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), np.array([front, back, left, right])
     )
     ok = command_certified(RECT, region, np.array(twist), dt)
-    truth = brute_force_margin(RECT, region, twist, dt)
+    sampled, sampling_error = brute_force_margin(RECT, region, twist, dt)
     margin = command_margin(RECT, region, np.array(twist), dt)
-    # sound (never above the truth) and tight to its stated resolution
-    assert truth - CHECK_RESOLUTION - 1e-9 <= margin <= truth + 1e-9
+    # sound (never above the continuous minimum, which is within sampling_error below the sampled
+    # one) and tight to its stated resolution
+    assert sampled - sampling_error - CHECK_RESOLUTION - 1e-9 <= margin <= sampled + 1e-9
     assert ok == (margin >= 0.0 or not any(twist))
 
 
