@@ -173,8 +173,14 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> list[dict]:
     )
     parser.add_argument("--timesteps", type=int, default=200_000, help="training budget per arm")
     parser.add_argument("--max-minutes", type=float, default=None, help="also stop an arm after this wall time")
-    parser.add_argument("--n-envs", type=int, default=2)
-    parser.add_argument("--vec-env", choices=("dummy", "subproc"), default="dummy")
+    parser.add_argument("--n-envs", "--num-envs", dest="n_envs", type=int, default=2, help="training worlds per arm")
+    parser.add_argument(
+        "--vec-env",
+        choices=("dummy", "subproc", "vector"),
+        default="dummy",
+        help="how the worlds are stepped: SB3's DummyVecEnv / SubprocVecEnv of single PyBullet envs, or the "
+        "batched sos-nav vector env with the batched safety filter (vector)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation forest seed")

@@ -19,6 +19,29 @@ from .config import ForestTask
 POSITION_SCALE = 5.0
 
 
+def compact_observation_space(n_beams: int, n_sectors: int) -> spaces.Box:
+    """The space of :func:`compact_observation`'s rows (``n_sectors + 11`` entries in [-10, 10])."""
+    if not isinstance(n_sectors, int) or n_sectors < 1 or n_beams % n_sectors:
+        raise ConfigError(f"n_sectors must be a positive divisor of the {n_beams} lidar beams, got {n_sectors!r}")
+    k = n_sectors + 11
+    return spaces.Box(-np.ones(k, np.float32) * 10, np.ones(k, np.float32) * 10, dtype=np.float32)
+
+
+def compact_observation(
+    observation: np.ndarray, n_beams: int, n_sectors: int, lidar_range: float, twist_scale: np.ndarray
+) -> np.ndarray:
+    """One sos-nav observation ``(n_beams + 11,)`` or a batch ``(N, n_beams + 11)``, compacted
+    as :class:`CompactObservation` says."""
+    o = np.asarray(observation, dtype=np.float64)
+    n = n_beams
+    sectors = o[..., :n].reshape(o.shape[:-1] + (n_sectors, -1)).min(axis=-1) / lidar_range
+    ref, goal, twist = o[..., n : n + 4].copy(), o[..., n + 4 : n + 8].copy(), o[..., n + 8 : n + 11]
+    ref[..., :2] /= POSITION_SCALE
+    goal[..., :2] /= POSITION_SCALE
+    out = np.concatenate([sectors, ref, goal, twist / twist_scale], axis=-1)
+    return np.clip(out, -10.0, 10.0).astype(np.float32)
+
+
 class CompactObservation(gym.ObservationWrapper):
     """Min-pools the lidar ranges into ``n_sectors`` sectors and scales every entry to about [-1, 1].
 
@@ -33,23 +56,13 @@ class CompactObservation(gym.ObservationWrapper):
         super().__init__(env)
         u = env.unwrapped
         n_beams = env.observation_space.shape[0] - 11
-        if not isinstance(n_sectors, int) or n_sectors < 1 or n_beams % n_sectors:
-            raise ConfigError(f"n_sectors must be a positive divisor of the {n_beams} lidar beams, got {n_sectors!r}")
+        self.observation_space = compact_observation_space(n_beams, n_sectors)
         self.n_beams, self.n_sectors = n_beams, n_sectors
         self._range = float(u.lidar_range)
         self._twist_scale = np.array([u.v_max, u.v_max, u.omega_max])
-        k = n_sectors + 11
-        self.observation_space = spaces.Box(-np.ones(k, np.float32) * 10, np.ones(k, np.float32) * 10, dtype=np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        o = np.asarray(observation, dtype=np.float64)
-        n = self.n_beams
-        sectors = o[:n].reshape(self.n_sectors, -1).min(axis=1) / self._range
-        ref, goal, twist = o[n : n + 4].copy(), o[n + 4 : n + 8].copy(), o[n + 8 : n + 11]
-        ref[:2] /= POSITION_SCALE
-        goal[:2] /= POSITION_SCALE
-        out = np.concatenate([sectors, ref, goal, twist / self._twist_scale])
-        return np.clip(out, -10.0, 10.0).astype(np.float32)
+        return compact_observation(observation, self.n_beams, self.n_sectors, self._range, self._twist_scale)
 
 
 def make_task_env(task: ForestTask, filtered: bool, render_mode: str | None = None, **env_overrides: Any) -> gym.Env:

@@ -18,18 +18,22 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
 from sos_safety import ConfigError
 
 from .callbacks import EpisodeRecord, ProgressCallback, SafetyStatsCallback, WallClockBudget
 from .config import ForestTask, PPOConfig, SACConfig, algo_config, algo_from_dict, task_from_dict, to_jsonable
 from .env import make_task_env
+from .vector import SB3VectorEnv, make_task_vector_env
 
 logger = logging.getLogger(__name__)
 
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
-VEC_ENVS = {"dummy": DummyVecEnv, "subproc": SubprocVecEnv}
+#: How the training worlds are stepped: SB3's DummyVecEnv / SubprocVecEnv over single PyBullet
+#: envs, or ``"vector"``: the batched sos-nav vector env and the batched filter
+#: (:func:`agents.rl.vector.make_task_vector_env`).
+VEC_ENVS = ("dummy", "subproc", "vector")
 
 
 @dataclass
@@ -59,13 +63,17 @@ def _make_env_fn(task: ForestTask, filtered: bool):
 
 
 def make_training_env(task: ForestTask, filtered: bool, n_envs: int = 1, seed: int = 0, vec_env: str = "dummy"):
-    """``make_vec_env`` over :func:`agents.rl.env.make_task_env`, each env inside a ``Monitor``."""
+    """``n_envs`` training worlds as an SB3 ``VecEnv`` with episode statistics: ``make_vec_env``
+    over :func:`agents.rl.env.make_task_env` (each env inside a ``Monitor``), or for ``"vector"``
+    the batched vector env behind :class:`agents.rl.vector.SB3VectorEnv` and a ``VecMonitor``."""
     if vec_env not in VEC_ENVS:
-        raise ConfigError(f"vec_env must be one of {sorted(VEC_ENVS)}, got {vec_env!r}")
-    kwargs = {"start_method": "spawn"} if vec_env == "subproc" else None
-    return make_vec_env(
-        _make_env_fn(task, filtered), n_envs=n_envs, seed=seed, vec_env_cls=VEC_ENVS[vec_env], vec_env_kwargs=kwargs
-    )
+        raise ConfigError(f"vec_env must be one of {list(VEC_ENVS)}, got {vec_env!r}")
+    if vec_env == "vector":
+        env = SB3VectorEnv(make_task_vector_env(task, filtered, n_envs))
+        env.seed(seed)
+        return VecMonitor(env)
+    cls, kwargs = (SubprocVecEnv, {"start_method": "spawn"}) if vec_env == "subproc" else (DummyVecEnv, None)
+    return make_vec_env(_make_env_fn(task, filtered), n_envs=n_envs, seed=seed, vec_env_cls=cls, vec_env_kwargs=kwargs)
 
 
 def _build_model(algo: str, hparams: PPOConfig | SACConfig, env, seed: int) -> BaseAlgorithm:

@@ -1,0 +1,85 @@
+"""The Gymnasium-vector-env adapter for SB3 against SB3's own DummyVecEnv over the same envs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from agents.rl.vector import SB3VectorEnv, unbatch_infos
+from sos_safety import ConfigError
+
+
+class Walk(gym.Env):
+    """A random walk that ends at random (terminated) or after 7 steps (truncated by TimeLimit);
+    its info carries the step count, a nested dict and an entry present only on some steps."""
+
+    observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float64)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.t = self.np_random.normal(size=2), 0
+        return self.x.copy(), {"t": 0, "nested": {"a": 0.0}}
+
+    def step(self, action):
+        self.t += 1
+        self.x = self.x + float(action[0]) + self.np_random.normal(size=2)
+        info = {"t": self.t, "nested": {"a": float(self.x[0])}}
+        if self.t % 3 == 0:
+            info["sometimes"] = self.t
+        return self.x.copy(), float(self.x.sum()), bool(self.np_random.random() < 0.15), False, info
+
+
+def make():
+    return gym.wrappers.TimeLimit(Walk(), max_episode_steps=7)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_adapter_steps_like_sb3s_dummy_vec_env(mode):
+    n = 3
+    ours = SB3VectorEnv(SyncVectorEnv([make] * n, autoreset_mode=mode))
+    reference = DummyVecEnv([make] * n)
+    ours.seed(11)
+    reference.seed(11)
+    assert np.array_equal(ours.reset(), reference.reset())
+    rng = np.random.default_rng(0)
+    finished = 0
+    for _ in range(60):
+        actions = rng.uniform(-1, 1, (n, 1))
+        obs, rewards, dones, infos = ours.step(actions)
+        obs_r, rewards_r, dones_r, infos_r = reference.step(actions)
+        assert np.array_equal(obs, obs_r)
+        assert np.allclose(rewards, rewards_r.astype(np.float32))
+        assert np.array_equal(dones, dones_r)
+        for i in range(n):
+            assert infos[i]["t"] == infos_r[i]["t"]
+            assert infos[i]["nested"] == infos_r[i]["nested"]
+            assert infos[i].get("sometimes") == infos_r[i].get("sometimes")
+            assert infos[i]["TimeLimit.truncated"] == infos_r[i]["TimeLimit.truncated"]
+            if dones[i]:
+                finished += 1
+                assert np.array_equal(infos[i]["terminal_observation"], infos_r[i]["terminal_observation"])
+    assert finished >= 10  # both episode ends were exercised
+    ours.close()
+
+
+def test_unbatch_infos_follows_the_masks():
+    infos = {
+        "a": np.array([1, 2, 3]),
+        "_a": np.array([True, False, True]),
+        "d": {"b": np.zeros(3), "_b": np.ones(3, bool)},
+    }
+    infos["_d"] = np.array([False, True, True])
+    out = unbatch_infos(infos, 3)
+    assert out == [{"a": 1}, {"d": {"b": 0.0}}, {"a": 3, "d": {"b": 0.0}}]
+
+
+def test_adapter_refuses_what_it_cannot_drive():
+    with pytest.raises(ConfigError, match="VectorEnv"):
+        SB3VectorEnv(make())
+    with pytest.raises(ConfigError, match="autoreset"):
+        SB3VectorEnv(SyncVectorEnv([make] * 2, autoreset_mode=AutoresetMode.DISABLED))
