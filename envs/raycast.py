@@ -1,0 +1,275 @@
+"""Closed-form planar lidar: rays at the lidar height against the world's prisms, in numpy.
+
+Every obstacle of a planar world is a vertical prism, so a horizontal ray at height ``h`` meets
+it where the ray's planar line meets the prism's cross-section at ``h``:
+
+* a tree trunk or a mover is a capsule (:mod:`envs.scene`, :mod:`envs.movers`) whose straight
+  part spans ``0 <= z <= TRUNK_HEIGHT`` (``MOVER_HEIGHT``): there the section is the disk of
+  radius ``r``; above it, ``sqrt(r^2 - (h - TRUNK_HEIGHT)^2)`` (the cap), below the floor likewise;
+* a box spans ``0 <= z <= OBSTACLE_HEIGHT``: its section is the oriented rectangle at those
+  heights and nothing elsewhere.
+
+Ray ``o + t d`` (``|d| = 1``, ``0 <= t <= R``) against the disk ``|x - c| <= r``: with
+``m = o - c``, ``b = m . d``, ``q = |m|^2 - r^2`` the entry is ``t = -b - sqrt(b^2 - q)``,
+computed as ``q / (-b + sqrt(b^2 - q))`` (no cancellation when the origin is near the surface);
+no hit when ``b^2 < q`` or the disk is behind (``b >= 0``, ``q > 0``). Against a box, the slab
+method in the box frame: ``t_near = max_i min((+-h_i - o_i) / d_i)``,
+``t_far = min_i max(...)``, a hit when ``t_near <= t_far`` and ``t_far >= 0``. A ray whose
+origin lies inside or on a section returns range 0 (a hit). Tangent rays (``b^2 = q``, a ray
+along a box face) count as hits at the touching point: the closed set is hit.
+
+How this compares with PyBullet's ``rayTestBatch`` (measured in ``tests/envs/test_raycast.py``)
+-------------------------------------------------------------------------------------------
+Bullet casts rays against convex shapes with ``btSubsimplexConvexCast`` (its default: "an
+approximate but faster ray versus convex intersection algorithm"), a conservative advancement
+that stops once the squared distance between the ray point and the shape is below ``1e-4``,
+that is within ``BULLET_RAY_TOLERANCE = 1 cm``. Its ray point never enters the shape, so
+Bullet's hit ``t_B`` lies between the entry into the shape dilated by 1 cm and the exact entry
+``t``; it can report a hit for a ray passing within 1 cm of a shape and miss one that only clips
+1 cm of a corner or a rim. On a disk it is exact only for the ray through the centre (the
+error is 1.8e-4 m at half the radius off centre and ~1 cm for tangent rays); on box faces it is
+usually exact but not always (1-9 % of the face hits of the test's rays differ by more than
+1e-6 m, where the cast passed within 1 cm of another shape or a corner on the way).
+Bullet's 1 mm collision margins play no part in ray tests.
+Rays that start inside a shape are ill-defined in Bullet (from a trunk's centre it sees through the
+trunk; from elsewhere inside, range 0); here they return 0.
+
+Batched use: :func:`cast_rays` takes ``W`` origins and padded obstacle arrays ``(W, N, .)``
+with masks, so the scans of ``W`` worlds are one numpy call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from sos_safety import ConfigError, InputError, Pose2D
+
+from .lidar import LidarScan
+from .options import check_number
+from .scene import OBSTACLE_HEIGHT, TRUNK_HEIGHT
+from .world_map import WorldMap
+
+#: Bullet's ray-convex cast tolerance (``btSubsimplexConvexCast``: squared distance 1e-4), m.
+BULLET_RAY_TOLERANCE = 1e-2
+
+
+def capsule_section_radius(radius: np.ndarray, height: float, length: float) -> np.ndarray:
+    """Radius of the section at ``height`` of a vertical capsule of ``radius`` whose straight
+    part spans ``0 .. length`` (0 where the plane misses it)."""
+    r = np.asarray(radius, dtype=float)
+    dz = max(0.0 - height, height - length, 0.0)
+    return np.sqrt(np.maximum(r * r - dz * dz, 0.0)) if dz > 0.0 else r.copy()
+
+
+def _ray_disks(O: np.ndarray, D: np.ndarray, C: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``(W, B)`` nearest entry ``t >= 0`` of the rays ``O[w] + t D[w, b]`` into the disks
+    ``C[w, k] = (x, y, r)`` where ``valid[w, k]``; ``inf`` without a hit."""
+    mx = O[:, None, 0] - C[:, :, 0]  # (W, N)
+    my = O[:, None, 1] - C[:, :, 1]
+    r = C[:, :, 2]
+    q = mx * mx + my * my - r * r
+    b = D[:, :, None, 0] * mx[:, None, :] + D[:, :, None, 1] * my[:, None, :]  # (W, B, N)
+    disc = b * b - q[:, None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        root = np.sqrt(disc)
+        t = q[:, None, :] / (root - b)  # = -b - root, without cancellation
+    inside = q <= 0.0
+    t = np.where(inside[:, None, :], 0.0, t)
+    ok = valid[:, None, :] & (inside[:, None, :] | ((disc >= 0.0) & (b < 0.0)))
+    t = np.where(ok, t, np.inf)
+    return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
+
+
+def _ray_boxes(O: np.ndarray, D: np.ndarray, Bx: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``(W, B)`` nearest entry ``t >= 0`` into the oriented boxes ``Bx[w, k] = (x, y, hx, hy,
+    yaw)`` where ``valid[w, k]`` (slab method in each box's frame); ``inf`` without a hit."""
+    c, s = np.cos(Bx[:, :, 4]), np.sin(Bx[:, :, 4])
+    rx, ry = O[:, None, 0] - Bx[:, :, 0], O[:, None, 1] - Bx[:, :, 1]
+    ox, oy = rx * c + ry * s, -rx * s + ry * c  # origin in the box frame, (W, N)
+    dx = D[:, :, None, 0] * c[:, None, :] + D[:, :, None, 1] * s[:, None, :]  # (W, B, N)
+    dy = -D[:, :, None, 0] * s[:, None, :] + D[:, :, None, 1] * c[:, None, :]
+    near = np.full(dx.shape, -np.inf)
+    far = np.full(dx.shape, np.inf)
+    for o, d, h in ((ox, dx, Bx[:, :, 2]), (oy, dy, Bx[:, :, 3])):
+        o3, h3 = o[:, None, :], h[:, None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-h3 - o3) / d, (h3 - o3) / d
+        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+        # A ray parallel to the slab: inside it for all t, or never.
+        par = d == 0.0
+        in_slab = np.abs(o3) <= h3
+        lo = np.where(par, np.where(in_slab, -np.inf, np.inf), lo)
+        hi = np.where(par, np.where(in_slab, np.inf, -np.inf), hi)
+        near, far = np.maximum(near, lo), np.minimum(far, hi)
+    ok = valid[:, None, :] & (near <= far) & (far >= 0.0)
+    t = np.where(ok, np.maximum(near, 0.0), np.inf)
+    return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
+
+
+def cast_rays(
+    origins: np.ndarray,
+    directions: np.ndarray,
+    max_range: float,
+    disks: np.ndarray,
+    disk_valid: np.ndarray,
+    boxes: np.ndarray,
+    box_valid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cast ``B`` planar rays from each of ``W`` origins against padded obstacle sets.
+
+    Args:
+        origins: ``(W, 2)`` ray origins (world frame).
+        directions: ``(W, B, 2)`` unit directions (world frame).
+        max_range: ray length ``R``, m.
+        disks: ``(W, N, 3)`` rows ``(x, y, r)`` (the sections at the lidar height).
+        disk_valid: ``(W, N)`` bool, which rows are real (padding is ignored).
+        boxes: ``(W, M, 5)`` rows ``(x, y, hx, hy, yaw)``; ``box_valid``: ``(W, M)``.
+
+    Returns:
+        ``ranges`` ``(W, B)`` (``R`` where nothing is hit within ``R``) and ``hit`` ``(W, B)``.
+    """
+    O = np.asarray(origins, dtype=float)
+    D = np.asarray(directions, dtype=float)
+    if O.ndim != 2 or O.shape[1] != 2 or D.ndim != 3 or D.shape[0] != len(O) or D.shape[2] != 2:
+        raise InputError(f"origins must be (W, 2) and directions (W, B, 2), got {O.shape} and {D.shape}")
+    t = np.minimum(
+        _ray_disks(O, D, *_nearby_disks(O, disks, disk_valid, max_range)),
+        _ray_boxes(O, D, *_nearby_boxes(O, boxes, box_valid, max_range)),
+    )
+    hit = t <= max_range
+    return np.where(hit, t, max_range), hit
+
+
+def _compact(rows: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kept rows of each world first, padded to the largest count (fewer columns to test)."""
+    n = int(keep.sum(axis=1).max()) if keep.size else 0
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :n]
+    return np.take_along_axis(rows, order[:, :, None], axis=1), np.take_along_axis(keep, order, axis=1)
+
+
+def _nearby_disks(O, disks, valid, max_range):
+    d = np.hypot(disks[:, :, 0] - O[:, None, 0], disks[:, :, 1] - O[:, None, 1]) - disks[:, :, 2]
+    return _compact(disks, valid & (d <= max_range))
+
+
+def _nearby_boxes(O, boxes, valid, max_range):
+    d = np.hypot(boxes[:, :, 0] - O[:, None, 0], boxes[:, :, 1] - O[:, None, 1]) - np.hypot(
+        boxes[:, :, 2], boxes[:, :, 3]
+    )
+    return _compact(boxes, valid & (d <= max_range))
+
+
+def _pad(rows: Sequence[np.ndarray], cols: int) -> tuple[np.ndarray, np.ndarray]:
+    n = max((len(r) for r in rows), default=0)
+    out = np.zeros((len(rows), n, cols))
+    valid = np.zeros((len(rows), n), dtype=bool)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+        valid[i, : len(r)] = True
+    return out, valid
+
+
+class AnalyticLidar:
+    """The closed-form counterpart of :class:`envs.lidar.Lidar` (same arguments but the client,
+    same beams, same ``scan(pose, rng)`` -> :class:`~envs.lidar.LidarScan`, same noise: one
+    ``rng.normal`` draw of ``n_beams`` values per scan, only when ``noise_std > 0``).
+
+    The world is set with :meth:`set_world` and the movers (capsules of ``MOVER_HEIGHT``) with
+    :meth:`set_movers`; :func:`scan_batch` casts the scans of several lidars in one call.
+    """
+
+    def __init__(
+        self,
+        *,
+        n_beams: int = 360,
+        fov: float = 2.0 * math.pi,
+        max_range: float = 5.0,
+        height: float = 0.2,
+        noise_std: float = 0.0,
+    ):
+        if not isinstance(n_beams, int) or isinstance(n_beams, bool) or n_beams < 3:
+            raise ConfigError(f"lidar_beams must be an integer >= 3, got {n_beams!r}")
+        self.n_beams = n_beams
+        self.fov = fov = check_number("lidar_fov", fov, maximum=2.0 * math.pi)
+        self.max_range = check_number("lidar_range", max_range)
+        self.noise_std = check_number("lidar_noise", noise_std, allow_zero=True)
+        self.height = float(height)
+        full = math.isclose(fov, 2.0 * math.pi)
+        self.angles = (
+            np.arange(n_beams) * (fov / n_beams) - math.pi if full else np.linspace(-fov / 2, fov / 2, n_beams)
+        )
+        self.beam_spacing = fov / n_beams if full else fov / (n_beams - 1)
+        self._dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+        self._static_disks = np.zeros((0, 3))
+        self._boxes = np.zeros((0, 5))
+        self._mover_disks = np.zeros((0, 3))
+
+    def set_world(self, world: WorldMap | None) -> None:
+        """Use the obstacles of ``world`` (their sections at the lidar height); clears the movers."""
+        h = self.height
+        if world is None:
+            self._static_disks, self._boxes = np.zeros((0, 3)), np.zeros((0, 5))
+        else:
+            C = world.circles.copy()
+            C[:, 2] = capsule_section_radius(C[:, 2], h, TRUNK_HEIGHT)
+            self._static_disks = C[C[:, 2] > 0.0]
+            self._boxes = world.boxes.copy() if 0.0 <= h <= OBSTACLE_HEIGHT else np.zeros((0, 5))
+        self._mover_disks = np.zeros((0, 3))
+
+    def set_movers(self, positions: np.ndarray, radius: float, height: float) -> None:
+        """Movers at ``positions`` ``(N, 2)``: capsules of ``radius`` whose straight part spans
+        ``0 .. height``."""
+        P = np.asarray(positions, dtype=float).reshape(-1, 2)
+        r = float(capsule_section_radius(np.array(radius), self.height, height))
+        self._mover_disks = np.column_stack([P, np.full(len(P), r)]) if r > 0.0 else np.zeros((0, 3))
+
+    @property
+    def disks(self) -> np.ndarray:
+        """``(N, 3)`` every disk the beams can hit now (trunks, then movers)."""
+        return np.concatenate([self._static_disks, self._mover_disks])
+
+    @property
+    def boxes(self) -> np.ndarray:
+        return self._boxes
+
+    def ray_directions(self, pose: Pose2D) -> np.ndarray:
+        """``(n_beams, 2)`` world-frame beam directions at ``pose``."""
+        return self._dirs @ pose.rotation.T
+
+    def finish(self, ranges: np.ndarray, hit: np.ndarray, rng: np.random.Generator | None) -> LidarScan:
+        """Noise and hit points, exactly as :meth:`envs.lidar.Lidar.scan` does them."""
+        if self.noise_std > 0 and rng is not None:
+            noisy = ranges + rng.normal(0.0, self.noise_std, self.n_beams)
+            ranges = np.where(hit, np.clip(noisy, 0.0, self.max_range), ranges)
+        points = self._dirs[hit] * ranges[hit, None]
+        return LidarScan(ranges, hit, self.angles, points)
+
+    def scan(self, pose: Pose2D, rng: np.random.Generator | None = None) -> LidarScan:
+        """Cast all beams from ``pose`` (world frame)."""
+        return scan_batch([self], [pose], [rng])[0]
+
+
+def scan_batch(
+    lidars: Sequence[AnalyticLidar], poses: Sequence[Pose2D], rngs: Sequence[np.random.Generator | None]
+) -> list[LidarScan]:
+    """The scans of ``lidars[i]`` from ``poses[i]`` (each with its own world), cast in one
+    batched call when all lidars have the same range and beam count; noise from ``rngs[i]``
+    in order, as ``lidars[i].scan(poses[i], rngs[i])`` would draw it."""
+    if not (len(lidars) == len(poses) == len(rngs)):
+        raise InputError(
+            f"lidars, poses and rngs must have one entry each, got {len(lidars)}, {len(poses)}, {len(rngs)}"
+        )
+    if not lidars:
+        return []
+    first = lidars[0]
+    if any(li.n_beams != first.n_beams or li.max_range != first.max_range for li in lidars[1:]):
+        return [scan_batch([li], [po], [g])[0] for li, po, g in zip(lidars, poses, rngs, strict=True)]
+    O = np.array([[po.x, po.y] for po in poses])
+    D = np.stack([li.ray_directions(po) for li, po in zip(lidars, poses, strict=True)])
+    disks, disk_valid = _pad([li.disks for li in lidars], 3)
+    boxes, box_valid = _pad([li.boxes for li in lidars], 5)
+    ranges, hit = cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid)
+    return [li.finish(ranges[i], hit[i], g) for i, (li, g) in enumerate(zip(lidars, rngs, strict=True))]
