@@ -21,6 +21,7 @@ from gymnasium import spaces
 from sos_safety import ConfigError, InputError, Pose2D, Shape, se2_exp, se2_log
 from sos_safety.geometry import wrap_angle
 
+from .analytic_scene import AnalyticMoverBodies, AnalyticScene
 from .fault_injection import CommandPipeline, ScanStream, corrupt_scan, scale_segments
 from .faults import Faults
 from .free_region import FreeRegion, FreeRegionExtractor
@@ -30,6 +31,7 @@ from .local_planner import LocalPlanner
 from .movers import MoverBodies, Movers, polygon_circle_distance
 from .obstacle_memory import ObstacleMemory
 from .options import check_number
+from .raycast import AnalyticLidar
 from .rendering import TopDownRenderer
 from .robots import footprint_polygon, inscribed_radius, make_robot
 from .scene import ROBOT_GROUP, BulletScene
@@ -46,6 +48,9 @@ MIN_CONTROL_RATE = 1.0
 #: How the global path is made when a world or a reset gives none: the straight line from start
 #: to goal (the paper's forest protocol), or a footprint-aware route (:mod:`envs.global_planner`).
 GLOBAL_PATHS = ("straight", "route")
+#: Contact and lidar backends: PyBullet (``BulletScene``, ``rayTestBatch``), or closed form
+#: (:mod:`envs.analytic_scene`, :mod:`envs.raycast`; no physics client, same bodies and margins).
+PHYSICS = ("bullet", "analytic")
 #: Defaults of the moving obstacles (people): radius, m; speed bound, m/s.
 MOVER_RADIUS = 0.25
 MOVER_SPEED = 0.8
@@ -180,9 +185,15 @@ class PlanarNavEnv(gym.Env):
         obstacle_memory: bool = True,
         memory_age: float = 2.0,
         global_path: str = "straight",
+        physics: str = "bullet",
         render_mode: str | None = None,
     ):
         super().__init__()
+        if physics not in PHYSICS:
+            raise ConfigError(f"physics must be one of {', '.join(PHYSICS)}, got {physics!r}")
+        if physics == "analytic" and render_mode == "human":
+            raise ConfigError("physics='analytic' has no window: use render_mode='rgb_array' or physics='bullet'")
+        self.physics = physics
         self.robot: Shape = make_robot(robot)
         self.control_rate = check_number("control_rate", control_rate)
         if self.control_rate < MIN_CONTROL_RATE:
@@ -231,19 +242,25 @@ class PlanarNavEnv(gym.Env):
         self.assumed_mover_speed = self.mover_speed if self.n_movers else 0.0
         self._check_mover_speed()
 
-        self._scene = BulletScene(gui=render_mode == "human")
-        try:
-            self._lidar = Lidar(
-                self._scene.client,
-                n_beams=lidar_beams,
-                fov=lidar_fov,
-                max_range=lidar_range,
-                noise_std=lidar_noise,
-                ignore_group=ROBOT_GROUP,
+        if physics == "analytic":
+            self._lidar = AnalyticLidar(
+                n_beams=lidar_beams, fov=lidar_fov, max_range=lidar_range, noise_std=lidar_noise
             )
-        except ConfigError:
-            self._scene.close()  # do not leak the physics client of a rejected configuration
-            raise
+            self._scene = AnalyticScene(self._lidar)
+        else:
+            self._scene = BulletScene(gui=render_mode == "human")
+            try:
+                self._lidar = Lidar(
+                    self._scene.client,
+                    n_beams=lidar_beams,
+                    fov=lidar_fov,
+                    max_range=lidar_range,
+                    noise_std=lidar_noise,
+                    ignore_group=ROBOT_GROUP,
+                )
+            except ConfigError:
+                self._scene.close()  # do not leak the physics client of a rejected configuration
+                raise
         self.lidar_range = self._lidar.max_range
         f = self.faults
         # Range noise can put a return behind the true surface: the faces keep three standard
@@ -554,7 +571,12 @@ class PlanarNavEnv(gym.Env):
             rng=self.np_random,
         )
         if self._mover_bodies is None or self._mover_bodies_built != self._scene_generation:
-            self._mover_bodies = MoverBodies(self._scene.client, self.n_movers, self.mover_radius, gui=self._scene.gui)
+            if self.physics == "analytic":
+                self._mover_bodies = AnalyticMoverBodies(self._lidar, self.n_movers, self.mover_radius)
+            else:
+                self._mover_bodies = MoverBodies(
+                    self._scene.client, self.n_movers, self.mover_radius, gui=self._scene.gui
+                )
             self._mover_bodies_built = self._scene_generation
         self._mover_bodies.set_positions(self._movers.positions(0.0))
 

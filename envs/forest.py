@@ -124,6 +124,8 @@ class ForestEnv(PlanarNavEnv):
     | ``global_path`` | ``"straight"`` | the global path: the start-goal line (the paper's), or ``"route"``, a |
     |  |  | footprint-aware route on the true map (:mod:`envs.global_planner`) |
     | ``world_seed`` | None | fix the forest (else drawn from the reset seed) |
+    | ``physics`` | ``"bullet"`` | contacts and lidar by PyBullet, or ``"analytic"``: closed form, no physics client |
+    |  |  | (:mod:`envs.analytic_scene`, :mod:`envs.raycast`: same bodies, exact ranges; Bullet's are within 1 cm) |
     | ``render_mode`` | None | ``"rgb_array"`` (top-down image) or ``"human"`` (PyBullet GUI) |
     """
 
@@ -161,6 +163,7 @@ class ForestEnv(PlanarNavEnv):
         tree_radius: tuple[float, float] = (0.1, 0.25),
         min_gap: float = 0.4,
         world_seed: int | None = None,
+        physics: str = "bullet",
         render_mode: str | None = None,
     ):
         super().__init__(
@@ -189,6 +192,7 @@ class ForestEnv(PlanarNavEnv):
             obstacle_memory=obstacle_memory,
             memory_age=memory_age,
             global_path=global_path,
+            physics=physics,
             render_mode=render_mode,
         )
         self._set_world_seed(world_seed)

@@ -61,6 +61,7 @@ class LTurnEnv(PlanarNavEnv):
         mover_radius: float = MOVER_RADIUS,
         obstacle_memory: bool = True,
         memory_age: float = 2.0,
+        physics: str = "bullet",
         render_mode: str | None = None,
     ):
         super().__init__(
@@ -82,6 +83,7 @@ class LTurnEnv(PlanarNavEnv):
             mover_radius=mover_radius,
             obstacle_memory=obstacle_memory,
             memory_age=memory_age,
+            physics=physics,
             render_mode=render_mode,
         )
         self._world = lturn_world(corridor_width, first_leg, second_leg)  # validates the options
