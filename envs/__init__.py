@@ -18,6 +18,10 @@ constructor argument. The interface a controller or a safety filter uses: ``env.
 (the sos_safety shape), ``env.unwrapped.control_dt`` (seconds), and per step ``info["pose"]``,
 ``info["reference"]`` and ``info["free_region"]`` (body frame), ``info["collision"]``,
 ``info["collisions"]``, ``info["clearance"]``, ``info["timings"]``.
+
+``gym.make_vec("SOSNav/Forest-v0" | "SOSNav/LTurn-v0" | "SOSNav/Map-v0", num_envs=N,
+vectorization_mode="vector_entry_point", **kwargs)`` steps N worlds with batched lidar
+(:mod:`envs.vector`; closed-form backend, ``physics="analytic"``, unless ``physics`` is given).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -40,9 +44,15 @@ _ENVS = {
     "SOSNav/Map-v0": ("envs.map_env:MapEnv", 15000),  # 300 s at 50 Hz
     "SOSNav/Crowd-v0": ("envs.crowd:CrowdEnv", 6000),  # 120 s at 50 Hz
 }
+#: ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` (:mod:`envs.vector`).
+_VECTOR = {
+    "SOSNav/LTurn-v0": "envs.vector:lturn_vector_env",
+    "SOSNav/Forest-v0": "envs.vector:forest_vector_env",
+    "SOSNav/Map-v0": "envs.vector:map_vector_env",
+}
 for _id, (_entry, _steps) in _ENVS.items():
     if _id not in registry:
-        register(id=_id, entry_point=_entry, max_episode_steps=_steps)
+        register(id=_id, entry_point=_entry, vector_entry_point=_VECTOR.get(_id), max_episode_steps=_steps)
 
 __all__ = [
     "CrowdEnv",

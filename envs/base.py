@@ -619,6 +619,11 @@ class PlanarNavEnv(gym.Env):
         return dataclasses.replace(world, start=start, goal=goal, path=path)
 
     def step(self, action):
+        return self._step_observe(self._step_act(action))
+
+    def _step_act(self, action) -> dict:
+        """The first half of :meth:`step`: validate ``action``, move, judge contact, reward terms.
+        Returns what :meth:`_step_observe` needs (the vector env casts the lidar between them)."""
         if self.world is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.asarray(action, dtype=float).reshape(-1)
@@ -667,17 +672,31 @@ class PlanarNavEnv(gym.Env):
             "goal": w["goal"] * float(reached),
         }
         self._progress = progress
-        obs, info = self._sense(
-            contact=contact,
-            onsets=(onset, footprint_onset, at_fault_onset, mover_onset),
-            terms=terms,
-            t_collision=t_collision,
-            reached=reached,
-        )
+        return {
+            "contact": contact,
+            "onsets": (onset, footprint_onset, at_fault_onset, mover_onset),
+            "terms": terms,
+            "t_collision": t_collision,
+            "reached": reached,
+        }
+
+    def _step_observe(self, acted: dict):
+        """The second half of :meth:`step`: sense, plan, extract the free region, end the episode?"""
+        reached, onset, terms = acted["reached"], acted["onsets"][0], acted["terms"]
+        obs, info = self._sense(**acted)
         terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
             self.render()
         return obs, float(sum(terms.values())), terminated, False, info
+
+    def _scan_due(self) -> bool:
+        """A lidar scan is taken at the next :meth:`_receive_scans` (put the movers where the
+        lidar will see them: the vector env casts the scans of all its envs at once)."""
+        if not self._scans.due(self.time):
+            return False
+        if self._mover_bodies is not None:
+            self._mover_bodies.set_positions(self._movers.positions(self.time))
+        return True
 
     def _receive_scans(self) -> None:
         """Take the scan due now (from the true pose, the movers where they are now), corrupt it

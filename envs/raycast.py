@@ -206,6 +206,12 @@ class AnalyticLidar:
         self._static_disks = np.zeros((0, 3))
         self._boxes = np.zeros((0, 5))
         self._mover_disks = np.zeros((0, 3))
+        self._prefetched: tuple[Pose2D, np.ndarray, np.ndarray] | None = None
+
+    def prefetch(self, pose: Pose2D, ranges: np.ndarray, hit: np.ndarray) -> None:
+        """Keep ranges and hits already cast from ``pose`` (by :func:`cast_batch`): the next
+        :meth:`scan` from that very pose object uses them (noise is still drawn there)."""
+        self._prefetched = (pose, ranges, hit)
 
     def set_world(self, world: WorldMap | None) -> None:
         """Use the obstacles of ``world`` (their sections at the lidar height); clears the movers."""
@@ -249,7 +255,27 @@ class AnalyticLidar:
 
     def scan(self, pose: Pose2D, rng: np.random.Generator | None = None) -> LidarScan:
         """Cast all beams from ``pose`` (world frame)."""
+        pre, self._prefetched = self._prefetched, None
+        if pre is not None and pre[0] is pose:
+            return self.finish(pre[1].copy(), pre[2].copy(), rng)
         return scan_batch([self], [pose], [rng])[0]
+
+
+def cast_batch(lidars: Sequence[AnalyticLidar], poses: Sequence[Pose2D]) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free ``ranges`` and ``hit`` ``(W, n_beams)`` of ``lidars[i]`` from ``poses[i]``, each
+    in its own world, in one batched call (all lidars must have the same beam count and range)."""
+    if len(lidars) != len(poses):
+        raise InputError(f"lidars and poses must have one entry each, got {len(lidars)} and {len(poses)}")
+    if not lidars:
+        return np.zeros((0, 0)), np.zeros((0, 0), dtype=bool)
+    first = lidars[0]
+    if any(li.n_beams != first.n_beams or li.max_range != first.max_range for li in lidars[1:]):
+        raise InputError("cast_batch needs lidars with the same beam count and range")
+    O = np.array([[po.x, po.y] for po in poses])
+    D = np.stack([li.ray_directions(po) for li, po in zip(lidars, poses, strict=True)])
+    disks, disk_valid = _pad([li.disks for li in lidars], 3)
+    boxes, box_valid = _pad([li.boxes for li in lidars], 5)
+    return cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid)
 
 
 def scan_batch(
@@ -267,9 +293,5 @@ def scan_batch(
     first = lidars[0]
     if any(li.n_beams != first.n_beams or li.max_range != first.max_range for li in lidars[1:]):
         return [scan_batch([li], [po], [g])[0] for li, po, g in zip(lidars, poses, rngs, strict=True)]
-    O = np.array([[po.x, po.y] for po in poses])
-    D = np.stack([li.ray_directions(po) for li, po in zip(lidars, poses, strict=True)])
-    disks, disk_valid = _pad([li.disks for li in lidars], 3)
-    boxes, box_valid = _pad([li.boxes for li in lidars], 5)
-    ranges, hit = cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid)
+    ranges, hit = cast_batch(lidars, poses)
     return [li.finish(ranges[i], hit[i], g) for i, (li, g) in enumerate(zip(lidars, rngs, strict=True))]

@@ -1,0 +1,188 @@
+"""``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` against single envs.
+
+Truth: ``gym.make`` of the same id and kwargs, seeded ``seed + i`` and stepped with world ``i``'s
+actions, reset (unseeded) after each episode end as ``AutoresetMode.NEXT_STEP`` prescribes.
+The vector env runs the very same per-world code with the lidar cast in one batch, so every
+observation, reward, flag and info must be *equal* (no tolerance).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+import envs  # noqa: F401
+from envs import OccupancyMap
+from envs.analytic_scene import AnalyticScene
+from envs.vector import PlanarNavVectorEnv
+from sos_safety import ConfigError, Polytope, Pose2D
+
+SMALL_FOREST = {"length": 12.0, "width": 5.0}
+
+
+def _equal(a, b, where=""):
+    if isinstance(a, Pose2D):
+        np.testing.assert_array_equal(a.as_array(), b.as_array(), err_msg=where)
+    elif isinstance(a, Polytope):
+        np.testing.assert_array_equal(a.A, b.A, err_msg=where)
+        np.testing.assert_array_equal(a.b, b.b, err_msg=where)
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _equal(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, Mapping):  # StageTimings: wall-clock, compares by its stages
+        assert a == b, where
+    elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=where)
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for x, y in zip(a, b, strict=True):
+            _equal(x, y, where)
+    else:
+        assert a == b, (where, a, b)
+
+
+def _check_infos(vinfos: dict, i: int, info: dict):
+    """World ``i``'s entries of the batched infos equal the single env's ``info``."""
+    for key, value in info.items():
+        assert vinfos["_" + key][i], key
+        if isinstance(value, dict):
+            _check_infos(vinfos[key], i, value)
+        else:
+            _equal(vinfos[key][i], value, key)
+
+
+def _actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    a = np.zeros((n_steps, n_envs, 3))
+    a[..., 0] = rng.uniform(0.1, 0.5, (n_steps, n_envs))
+    a[..., 1] = rng.uniform(-0.2, 0.2, (n_steps, n_envs))
+    a[..., 2] = rng.uniform(-0.5, 0.5, (n_steps, n_envs))
+    return a
+
+
+def _compare(env_id: str, n: int, seed: int, steps: int, **kwargs):
+    vec = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+    physics = kwargs.pop("physics", "analytic")
+    singles = [gym.make(env_id, physics=physics, **kwargs) for _ in range(n)]
+    ends = 0
+    try:
+        assert isinstance(vec, VectorEnv) and vec.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+        assert vec.single_observation_space == singles[0].observation_space
+        assert vec.single_action_space == singles[0].action_space
+        assert vec.observation_space.shape == (n, *singles[0].observation_space.shape)
+        obs, infos = vec.reset(seed=seed)
+        outs = [s.reset(seed=seed + i) for i, s in enumerate(singles)]
+        for i, (o, info) in enumerate(outs):
+            np.testing.assert_array_equal(obs[i], o)
+            _check_infos(infos, i, info)
+        done = np.zeros(n, dtype=bool)
+        for t, act in enumerate(_actions(steps, n, seed)):
+            obs, rew, term, trunc, infos = vec.step(act)
+            for i, s in enumerate(singles):
+                if done[i]:
+                    o, info = s.reset()
+                    r, te, tr = 0.0, False, False
+                else:
+                    o, r, te, tr, info = s.step(act[i])
+                np.testing.assert_array_equal(obs[i], o, err_msg=f"step {t} world {i}")
+                assert (rew[i], term[i], trunc[i]) == (r, te, tr), (t, i)
+                _check_infos(infos, i, info)
+                done[i] = te or tr
+                ends += te or tr
+        assert isinstance(infos["free_region"], np.ndarray) and infos["free_region"].dtype == object
+        assert all(isinstance(r, Polytope) for r in infos["free_region"])
+    finally:
+        vec.close()
+        for s in singles:
+            s.close()
+    return ends
+
+
+def test_one_world_equals_the_single_env():
+    _compare("SOSNav/Forest-v0", 1, 3, 60, **SMALL_FOREST)
+
+
+def test_three_worlds_equal_three_single_envs_with_autoreset(monkeypatch):
+    import envs.vector as vector_module
+
+    batches = []
+    real = vector_module.cast_batch
+
+    def counting(lidars, poses):
+        batches.append(len(lidars))
+        return real(lidars, poses)
+
+    monkeypatch.setattr(vector_module, "cast_batch", counting)
+    # Short episodes (truncation at 25 steps, termination at contact) so that worlds end at
+    # different steps and are reset on the next one.
+    ends = _compare("SOSNav/Forest-v0", 3, 11, 90, max_episode_steps=25, terminate_on_collision=True, **SMALL_FOREST)
+    assert ends >= 6
+    assert len(batches) >= 80 and max(batches) == 3  # the scans were cast in batches of all worlds
+
+
+def test_lturn_and_map_vector_envs():
+    assert _compare("SOSNav/LTurn-v0", 2, 0, 40, max_episode_steps=15) >= 2
+    grid = np.zeros((40, 60), dtype=bool)
+    grid[10:14, 20:40] = True
+    omap = OccupancyMap.from_array(grid, 0.1)
+    _compare("SOSNav/Map-v0", 2, 5, 20, occupancy_map=omap, start=(0.5, 0.5, 0.0), goal=(5.5, 3.5, 0.0))
+
+
+def test_movers_faults_and_noise():
+    kw = dict(SMALL_FOREST, movers=2, mover_speed=0.4, lidar_noise=0.01)
+    kw["faults"] = {"beam_dropout": 0.1, "scan_latency": 0.04, "twist_error": 0.05, "odometry_noise": 0.02}
+    _compare("SOSNav/Forest-v0", 2, 7, 40, **kw)
+
+
+def test_bullet_physics_vector_env():
+    vec = gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point", physics="bullet")
+    try:
+        assert not isinstance(vec.envs[0]._scene, AnalyticScene)
+    finally:
+        vec.close()
+    _compare("SOSNav/LTurn-v0", 2, 1, 15, physics="bullet")
+
+
+def test_analytic_is_the_default_backend():
+    vec = gym.make_vec("SOSNav/Forest-v0", num_envs=2, vectorization_mode="vector_entry_point", **SMALL_FOREST)
+    try:
+        assert isinstance(vec, PlanarNavVectorEnv)
+        assert all(isinstance(e._scene, AnalyticScene) for e in vec.envs)
+        assert vec.robot is vec.envs[0].robot and vec.control_dt == vec.envs[0].control_dt
+    finally:
+        vec.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"control_rate": -1.0}, {"robot": "no-such-robot"}, {"lidar_beams": 2}, {"global_path": "zigzag"}, {"movers": -1}],
+)
+def test_bad_kwargs_raise_the_single_envs_errors(kwargs):
+    with pytest.raises(Exception) as single:
+        gym.make("SOSNav/Forest-v0", **kwargs)
+    with pytest.raises(type(single.value)) as vector:
+        gym.make_vec("SOSNav/Forest-v0", num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    assert str(vector.value) == str(single.value)
+
+
+def test_bad_vector_arguments():
+    with pytest.raises(ConfigError, match="num_envs"):
+        gym.make_vec("SOSNav/LTurn-v0", num_envs=0, vectorization_mode="vector_entry_point")
+    with pytest.raises(ConfigError, match="window"):
+        gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point", render_mode="human")
+    vec = gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    try:
+        with pytest.raises(Exception, match="reset"):
+            vec.step(np.zeros((2, 3)))
+        vec.reset(seed=0)
+        with pytest.raises(Exception, match="shape"):
+            vec.step(np.zeros(3))
+        with pytest.raises(Exception, match="NaN"):
+            vec.step(np.full((2, 3), np.nan))
+    finally:
+        vec.close()
