@@ -95,6 +95,77 @@ def polygon_box_distance(polygon: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return convex_polygon_distance(np.broadcast_to(P, (len(B), *P.shape)), _box_corners(B))
 
 
+def _pad_rows(rows: list[np.ndarray], cols: int, fill: float) -> tuple[np.ndarray, np.ndarray]:
+    n = max((len(r) for r in rows), default=0)
+    out = np.full((len(rows), n, cols), fill)
+    valid = np.zeros((len(rows), n), dtype=bool)
+    for i, r in enumerate(rows):
+        out[i, : len(r)] = r
+        valid[i, : len(r)] = True
+    return out, valid
+
+
+def prism_clearances(scenes: list[AnalyticScene], poses: list[Pose2D]) -> np.ndarray:
+    """``(W,)`` :meth:`AnalyticScene.clearance` of ``scenes[i]`` at ``poses[i]``, in one batch.
+
+    Only the obstacles that can be nearest are measured: with ``d_k`` the pose origin's signed
+    distance to obstacle ``k`` (the origin is inside the prism) and ``rho`` the prism's
+    circumradius, the prism lies in the disk of radius ``rho`` about the origin, so its clearance
+    to ``k`` is at least ``d_k - rho - 2 m`` (margins ``m``; a box's core is inside the box),
+    while the clearance to the obstacle of the least ``d_j`` is at most ``d_j`` (the origin is
+    in the prism; the core is within ``m sqrt 2`` of the box). An obstacle with
+    ``d_k - rho - 2 m > min_j d_j`` is therefore skipped: the minimum is the same.
+    """
+    W = len(scenes)
+    out = np.full(W, np.inf)
+    live = [i for i, sc in enumerate(scenes) if sc.world is not None and sc.world.n_obstacles]
+    if not live:
+        return out
+    circles, boxes, polys = [], [], []
+    for i in live:
+        sc, pose = scenes[i], poses[i]
+        d = sc.world.obstacle_distances(pose.translation)[0]
+        keep = d - sc._reach - 2.0 * BULLET_MARGIN <= d.min()
+        nc = len(sc._circles)
+        circles.append(sc._circles[keep[:nc]])
+        boxes.append(sc._cores[keep[nc:]])
+        polys.append(pose.transform(sc._footprint))
+    K = max(len(P) for P in polys)
+    if any(len(P) != K for P in polys):  # different robots: one at a time
+        for i in live:
+            out[i] = prism_clearances([scenes[i]], [poses[i]])[0]
+        return out
+    P = np.stack(polys)  # (L, K, 2)
+    C, cvalid = _pad_rows(circles, 3, 0.0)
+    B, bvalid = _pad_rows(boxes, 5, 1.0)
+    best = np.full(len(live), np.inf)
+    if C.shape[1]:
+        dc = _polygons_disks(P, C) - BULLET_MARGIN
+        best = np.minimum(best, np.where(cvalid, dc, np.inf).min(axis=1))
+    if B.shape[1]:
+        L, M = B.shape[:2]
+        A = np.broadcast_to(P[:, None], (L, M, K, 2)).reshape(L * M, K, 2)
+        db = convex_polygon_distance(A, _box_corners(B.reshape(L * M, 5))).reshape(L, M) - 2.0 * BULLET_MARGIN
+        best = np.minimum(best, np.where(bvalid, db, np.inf).min(axis=1))
+    out[live] = best
+    return out
+
+
+def _polygons_disks(P: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """``(L, N)`` signed distance from the convex ccw polygons ``P`` ``(L, K, 2)`` to the disks
+    ``C`` ``(L, N, 3)`` (:func:`envs.movers.polygon_circle_distance`, batched)."""
+    Vx, Vy = P[:, None, :, 0], P[:, None, :, 1]  # (L, 1, K)
+    nxt = np.r_[1 : P.shape[1], 0]
+    Ex, Ey = Vx[..., nxt] - Vx, Vy[..., nxt] - Vy
+    L2 = Ex * Ex + Ey * Ey
+    rx, ry = C[:, :, 0, None] - Vx, C[:, :, 1, None] - Vy  # (L, N, K)
+    s = np.clip((rx * Ex + ry * Ey) / L2, 0.0, 1.0)
+    dx, dy = rx - s * Ex, ry - s * Ey
+    seg = np.sqrt((dx * dx + dy * dy).min(axis=2))
+    inside = (Ex * ry - Ey * rx >= 0).all(axis=2)
+    return np.where(inside, -seg, seg) - C[:, :, 2]
+
+
 class AnalyticMoverBodies:
     """The movers as the lidar sees them (capsules of ``MOVER_HEIGHT``); :class:`envs.movers.MoverBodies`'
     interface without a physics client."""
@@ -123,11 +194,19 @@ class AnalyticScene:
         self._footprint = np.zeros((0, 2))
         self._circles = np.zeros((0, 3))
         self._cores = np.zeros((0, 5))
+        self._reach = 0.0
+        self._prefetched: tuple[Pose2D, float] | None = None
+
+    def prefetch(self, pose: Pose2D, clearance: float) -> None:
+        """Keep a clearance already computed at ``pose`` (by :func:`prism_clearances`): the next
+        :meth:`clearance` query at that very pose object returns it."""
+        self._prefetched = (pose, float(clearance))
 
     def build(self, world: WorldMap, robot: Shape) -> None:
         """Use the obstacles of ``world`` and the footprint prism of ``robot``."""
         self.world = world
         self._footprint = footprint_polygon(robot)
+        self._reach = float(np.linalg.norm(self._footprint, axis=1).max())
         self._circles = world.circles.copy()
         cores = world.boxes.copy()
         cores[:, 2:4] = np.maximum(cores[:, 2:4] - BULLET_MARGIN, 0.0)
@@ -148,9 +227,10 @@ class AnalyticScene:
     def clearance(self, pose: Pose2D, robot_radius: float | None = None) -> float:
         """Distance from the robot prism at ``pose`` to the nearest obstacle (negative: the
         penetration depth); ``inf`` in an empty world."""
-        if self.world is None or self.world.n_obstacles == 0:
-            return float("inf")
-        return float(self.obstacle_clearances(pose).min())
+        pre, self._prefetched = self._prefetched, None
+        if pre is not None and pre[0] is pose:
+            return pre[1]
+        return float(prism_clearances([self], [pose])[0])
 
     def close(self) -> None:
         self.world = None

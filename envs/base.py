@@ -624,6 +624,10 @@ class PlanarNavEnv(gym.Env):
     def _step_act(self, action) -> dict:
         """The first half of :meth:`step`: validate ``action``, move, judge contact, reward terms.
         Returns what :meth:`_step_observe` needs (the vector env casts the lidar between them)."""
+        return self._step_contact(self._step_move(action))
+
+    def _step_move(self, action) -> tuple[Pose2D, list[Segment]]:
+        """Validate ``action`` and execute it; returns the pose before and the executed motion."""
         if self.world is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.asarray(action, dtype=float).reshape(-1)
@@ -644,7 +648,11 @@ class PlanarNavEnv(gym.Env):
         self.steps += 1
         self.trajectory.append(self.pose.translation)
         self._update_odometry(start)
+        return start, segments
 
+    def _step_contact(self, moved: tuple[Pose2D, list[Segment]]) -> dict:
+        """Judge contact along the motion just executed, count onsets, reward terms."""
+        start, segments = moved
         # Contact onsets: a contact during this step's motion that did not carry over from the
         # end of the previous step. Judged on the true body; the footprint prism's separately.
         t0 = time.perf_counter()

@@ -3,7 +3,8 @@
 :class:`PlanarNavVectorEnv` steps ``N`` kinematic worlds. It runs the single env's own logic per
 world (so every option works: faults, movers, obstacle memory, the local planner) and batches
 what is the same computation in every world: each step it casts the lidar scans of all worlds
-due a scan in one numpy call (:func:`envs.raycast.cast_batch`). The sub-envs use the
+due a scan in one numpy call (:func:`envs.raycast.cast_batch`) and the end-pose clearance of
+every contact check in another (:func:`envs.analytic_scene.prism_clearances`). The sub-envs use the
 closed-form backend (``physics="analytic"``, :mod:`envs.analytic_scene`) unless ``physics`` is
 given; with ``physics="bullet"`` each world keeps its PyBullet client and scans on its own.
 
@@ -27,6 +28,7 @@ from gymnasium.vector.utils import batch_space
 
 from sos_safety import ConfigError, InputError
 
+from .analytic_scene import AnalyticScene, prism_clearances
 from .base import PlanarNavEnv
 from .forest import ForestEnv
 from .lturn import LTurnEnv
@@ -108,7 +110,9 @@ class PlanarNavVectorEnv(VectorEnv):
         self.single_action_space = first.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._batched = all(isinstance(env._lidar, AnalyticLidar) for env in self.envs)
+        self._batched = all(
+            isinstance(env._lidar, AnalyticLidar) and isinstance(env._scene, AnalyticScene) for env in self.envs
+        )
         self._elapsed = np.zeros(num_envs, dtype=int)
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._started = False
@@ -156,12 +160,20 @@ class PlanarNavVectorEnv(VectorEnv):
         truncated = np.zeros(self.num_envs, dtype=bool)
         out_infos: list[dict | None] = [None] * self.num_envs
         acted: dict[int, dict] = {}
+        moved = {}
         for i, env in enumerate(self.envs):
             if self._autoreset[i]:
                 self._obs[i], out_infos[i] = env.reset()
                 self._elapsed[i] = 0
             else:
-                acted[i] = env._step_act(A[i])
+                moved[i] = env._step_move(A[i])
+        if self._batched and moved:
+            # The end-pose clearance every contact check queries, for all worlds at once.
+            envs = [self.envs[i] for i in moved]
+            for e, c in zip(envs, prism_clearances([e._scene for e in envs], [e.pose for e in envs]), strict=True):
+                e._scene.prefetch(e.pose, c)
+        for i, m in moved.items():
+            acted[i] = self.envs[i]._step_contact(m)
         if self._batched:
             due = [i for i in acted if self.envs[i]._scan_due()]
             if due:

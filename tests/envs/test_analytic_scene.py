@@ -18,7 +18,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from envs.analytic_scene import BULLET_MARGIN, AnalyticScene, convex_polygon_distance, polygon_box_distance
+from envs.analytic_scene import (
+    BULLET_MARGIN,
+    AnalyticScene,
+    convex_polygon_distance,
+    polygon_box_distance,
+    prism_clearances,
+)
 from envs.raycast import AnalyticLidar
 from envs.robots import ROBOT_NAMES, footprint_polygon, make_robot
 from envs.scene import BulletScene
@@ -161,3 +167,25 @@ def test_clearance_equals_pybullet():
         finally:
             bullet.close()
     assert counted[0] > 500 and counted[1] > 100
+
+
+def test_batched_culled_clearance_equals_the_full_minimum():
+    """prism_clearances (nearest-candidate culling, padded batch over scenes) returns exactly the
+    minimum of every obstacle's clearance, scene by scene, and a prefetched value is used once."""
+    rng = np.random.default_rng(9)
+    for _ in range(30):
+        robot = make_robot(ROBOT_NAMES[rng.integers(len(ROBOT_NAMES))])
+        scenes, poses = [], []
+        for _ in range(int(rng.integers(1, 6))):
+            scene = AnalyticScene(AnalyticLidar())
+            scene.build(_random_scene(rng), robot)
+            scenes.append(scene)
+            poses.append(Pose2D(*rng.uniform([-1.5, -1.5, -math.pi], [1.5, 1.5, math.pi])))
+        got = prism_clearances(scenes, poses)
+        for scene, pose, g in zip(scenes, poses, got, strict=True):
+            assert g == scene.obstacle_clearances(pose).min()
+            assert scene.clearance(pose) == g
+    scene.prefetch(pose, -7.0)
+    assert scene.clearance(Pose2D(pose.x, pose.y, pose.yaw)) != -7.0  # another pose object: computed
+    scene.prefetch(pose, -7.0)
+    assert scene.clearance(pose) == -7.0 and scene.clearance(pose) != -7.0
