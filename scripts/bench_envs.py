@@ -113,14 +113,118 @@ def bench_steps(env_id: str, n_steps: int, seed: int, controller: bool, **kwargs
         env.close()
 
 
+def _scripted(clearance: np.ndarray) -> np.ndarray:
+    """bench_steps' scripted drive for a batch of worlds: forward, turn on the spot near obstacles."""
+    return np.where((np.asarray(clearance) > 0.15)[:, None], [0.4, 0.0, 0.1], [0.0, 0.0, 0.5])
+
+
+def _time_single(env, state, n_steps: int) -> tuple[float, dict]:
+    obs, info = state["last"]
+    stages = dict.fromkeys(info["timings"], 0.0)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        obs, _, term, trunc, info = env.step(_scripted([info["clearance"]])[0])
+        for k, v in info["timings"].items():
+            stages[k] += v
+        if term or trunc:
+            obs, info = env.reset()
+    state["last"] = (obs, info)
+    return time.perf_counter() - t0, stages
+
+
+def _time_vector(vec, state, n_steps: int) -> tuple[float, dict]:
+    obs, info = state["last"]
+    stages = dict.fromkeys(("lidar", "planning", "free_region", "collision"), 0.0)
+    t0 = time.perf_counter()
+    for _ in range(n_steps):
+        obs, _, _, _, info = vec.step(_scripted(info["clearance"]))  # autoreset: NEXT_STEP
+        for timing in info["timings"]:
+            for k in stages:
+                stages[k] += timing[k]
+    state["last"] = (obs, info)
+    return time.perf_counter() - t0, stages
+
+
+def bench_vector(env_id: str, num_envs: int, vector_steps: int, single_steps: int, blocks: int, seed: int) -> list:
+    """Aggregate steps/s of the vector env (``num_envs`` worlds) against the single PyBullet env
+    (and the single closed-form one), in alternating blocks of one process run; medians of the
+    blocks. The stage columns are per world-step, from ``info["timings"]`` (the vector env's
+    batched lidar cast and clearance are counted in the ``vector overhead`` column)."""
+    kinds = {
+        "single, PyBullet": gym.make(env_id),
+        "single, analytic": gym.make(env_id, physics="analytic"),
+        f"vector N={num_envs}, analytic": gym.make_vec(
+            env_id, num_envs=num_envs, vectorization_mode="vector_entry_point"
+        ),
+    }
+    try:
+        states = {name: {"last": env.reset(seed=seed)} for name, env in kinds.items()}
+        rates: dict[str, list[float]] = {name: [] for name in kinds}
+        stage_sums: dict[str, dict] = {name: {} for name in kinds}
+        for _ in tqdm(range(blocks), desc=f"vector {env_id}", leave=False):
+            for name, env in kinds.items():
+                vector = name.startswith("vector")
+                n = vector_steps if vector else single_steps
+                wall, stages = (_time_vector if vector else _time_single)(env, states[name], n)
+                world_steps = n * (num_envs if vector else 1)
+                rates[name].append(world_steps / wall)
+                for k, v in stages.items():
+                    stage_sums[name][k] = stage_sums[name].get(k, 0.0) + v / world_steps / blocks
+                stage_sums[name]["wall"] = stage_sums[name].get("wall", 0.0) + wall / world_steps / blocks
+        base = float(np.median(rates["single, PyBullet"]))
+        rows = []
+        for name in kinds:
+            rate = float(np.median(rates[name]))
+            st = stage_sums[name]
+            accounted = sum(v for k, v in st.items() if k != "wall")
+            rows.append(
+                {
+                    "env": name,
+                    "steps/s (aggregate)": f"{rate:.0f}",
+                    "x single PyBullet": f"{rate / base:.2f}",
+                    "ms per world-step": f"{1e3 / rate:.3f}",
+                    **{f"{k} ms": f"{1e3 * v:.3f}" for k, v in st.items() if k != "wall"},
+                    "rest ms": f"{1e3 * (st['wall'] - accounted):.3f}",
+                }
+            )
+        return rows
+    finally:
+        for env in kinds.values():
+            env.close()
+
+
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scans", type=int, default=500)
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="results")
+    parser.add_argument("--num-envs", type=int, default=32)
+    parser.add_argument("--vector-steps", type=int, default=100, help="vector steps per block (x num-envs worlds)")
+    parser.add_argument("--blocks", type=int, default=3)
+    parser.add_argument("--only-vector", action="store_true", help="run the vector section alone")
     args = parser.parse_args(argv)
 
+    vector_rows = bench_vector(
+        "SOSNav/Forest-v0", args.num_envs, args.vector_steps, args.num_envs * args.vector_steps // 4, args.blocks,
+        args.seed,
+    )  # fmt: skip
+    vector_section = [
+        f"## Vector env: `gym.make_vec('SOSNav/Forest-v0', num_envs={args.num_envs}, "
+        "vectorization_mode='vector_entry_point')`, scripted actions",
+        "",
+        f"Alternating blocks ({args.blocks}) of {args.vector_steps} vector steps and "
+        f"{args.num_envs * args.vector_steps // 4} single steps in one run; medians. `lidar` includes the obstacle "
+        "memory; `rest` is everything else (for the vector env: its batched lidar cast and clearance, the info "
+        "batching, reward and observation assembly).",
+        "",
+        markdown_table(vector_rows),
+        "",
+    ]
+    if args.only_vector:
+        report = "\n".join(["# Environment benchmarks (vector section)", "", *vector_section])
+        publish(args.out, "bench_envs_vector.md", report)
+        return report
     region_rows = [
         bench_free_region("SOSNav/Forest-v0", args.scans, args.seed, lateral=3.5),
         # A corridor: nearly every one of the 360 beams returns a point.
@@ -147,6 +251,7 @@ def main(argv: list[str] | None = None) -> str:
             "",
             markdown_table(step_rows),
             "",
+            *vector_section,
         ]
     )
     publish(args.out, "bench_envs.md", report)
