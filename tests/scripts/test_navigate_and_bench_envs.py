@@ -29,6 +29,22 @@ def test_navigate_rejects_unknown_robots(tmp_path, capsys):
 
 
 def test_bench_envs_reports_both_tables(tmp_path):
-    report = bench_envs.main(["--scans", "20", "--steps", "50", "--out", str(tmp_path)])
+    report = bench_envs.main(
+        [
+            "--scans",
+            "20",
+            "--steps",
+            "50",
+            "--num-envs",
+            "2",
+            "--vector-steps",
+            "5",
+            "--blocks",
+            "1",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert "Free-region extraction" in report and "steps/s" in report
+    assert "vector N=2, analytic" in report and "x single PyBullet" in report
     assert (tmp_path / "bench_envs.md").read_text() == report
