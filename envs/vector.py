@@ -155,6 +155,9 @@ class PlanarNavVectorEnv(VectorEnv):
         A = np.asarray(actions, dtype=float)
         if A.shape != (self.num_envs, 3):
             raise InputError(f"actions must have shape ({self.num_envs}, 3), got {A.shape}")
+        bad = ~np.isfinite(A).all(axis=1) & ~self._autoreset  # checked before any world moves
+        if bad.any():
+            raise InputError(f"actions of worlds {np.flatnonzero(bad).tolist()} contain NaN or inf")
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)

@@ -19,7 +19,7 @@ import envs  # noqa: F401
 from envs import OccupancyMap
 from envs.analytic_scene import AnalyticScene
 from envs.vector import PlanarNavVectorEnv
-from sos_safety import ConfigError, Polytope, Pose2D
+from sos_safety import ConfigError, InputError, Polytope, Pose2D
 
 SMALL_FOREST = {"length": 12.0, "width": 5.0}
 
@@ -182,7 +182,11 @@ def test_bad_vector_arguments():
         vec.reset(seed=0)
         with pytest.raises(Exception, match="shape"):
             vec.step(np.zeros(3))
-        with pytest.raises(Exception, match="NaN"):
-            vec.step(np.full((2, 3), np.nan))
+        before = [e.pose for e in vec.envs]
+        bad = np.zeros((2, 3))
+        bad[1, 0] = np.nan
+        with pytest.raises(InputError, match=r"worlds \[1\] contain NaN"):
+            vec.step(bad)
+        assert [e.pose for e in vec.envs] == before  # no world moved
     finally:
         vec.close()
