@@ -109,6 +109,56 @@ def _ray_boxes(O: np.ndarray, D: np.ndarray, Bx: np.ndarray, valid: np.ndarray) 
     return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
 
 
+def _ray_disks_by_beam(O: np.ndarray, D: np.ndarray, C: np.ndarray, valid: np.ndarray, beams: tuple) -> np.ndarray:
+    """:func:`_ray_disks` for evenly spaced beams, evaluated only on the beams that can reach each
+    disk: seen from the origin at distance ``s`` a disk of radius ``r`` spans the bearings within
+    ``asin(r / s)`` of its centre's, widened by one beam each side (the beam directions carry
+    ~1e-16 rad of rounding). Every (ray, disk) pair that is evaluated uses :func:`_ray_disks`'
+    arithmetic term by term, so the minimum is the same to the bit.
+
+    ``beams = (yaw, angle0, spacing, n, full)``: ``(W,)`` headings, the first beam's body angle,
+    the spacing, the beam count and whether the beams close the circle.
+    """
+    yaw, angle0, spacing, n, full = beams
+    W = len(O)
+    T = np.full((W, n), np.inf)
+    w_idx, j_idx = np.nonzero(valid)
+    if not len(w_idx):
+        return T
+    c = C[w_idx, j_idx]
+    mx, my = O[w_idx, 0] - c[:, 0], O[w_idx, 1] - c[:, 1]
+    q = mx * mx + my * my - c[:, 2] * c[:, 2]
+    dist = np.hypot(mx, my)
+    half = np.arcsin(np.clip(c[:, 2] / np.maximum(dist, 1e-300), 0.0, 1.0))
+    rel = np.mod(np.arctan2(-my, -mx) - yaw[w_idx] + np.pi, 2 * np.pi) - np.pi - angle0
+    if not full:  # the bearing's other turns: a disk behind may reach both ends of a wide view
+        pair = np.tile(np.arange(len(w_idx)), 3)
+        w_idx, mx, my, q, half = w_idx[pair], mx[pair], my[pair], q[pair], half[pair]
+        rel = np.concatenate([rel - 2 * np.pi, rel, rel + 2 * np.pi])
+    lo = np.floor((rel - half) / spacing).astype(int) - 1
+    count = np.ceil((rel + half) / spacing).astype(int) + 1 - lo + 1
+    every = (q <= 0.0) | (count >= n)  # origin inside, or the disk fills the view
+    lo = np.where(every, 0, lo)
+    count = np.where(every, n, count)
+    rep = np.repeat(np.arange(len(w_idx)), count)
+    k = lo[rep] + np.arange(len(rep)) - np.repeat(np.cumsum(count) - count, count)
+    if full:
+        k = np.mod(k, n)
+    else:
+        keep = (k >= 0) & (k < n)
+        rep, k = rep[keep], k[keep]
+    wr = w_idx[rep]
+    b = D[wr, k, 0] * mx[rep] + D[wr, k, 1] * my[rep]
+    disc = b * b - q[rep]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = q[rep] / (np.sqrt(disc) - b)
+    inside = q[rep] <= 0.0
+    t = np.where(inside, 0.0, t)
+    t = np.where(inside | ((disc >= 0.0) & (b < 0.0)), t, np.inf)
+    np.minimum.at(T, (wr, k), t)
+    return T
+
+
 def cast_rays(
     origins: np.ndarray,
     directions: np.ndarray,
@@ -117,6 +167,7 @@ def cast_rays(
     disk_valid: np.ndarray,
     boxes: np.ndarray,
     box_valid: np.ndarray,
+    beams: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cast ``B`` planar rays from each of ``W`` origins against padded obstacle sets.
 
@@ -127,6 +178,8 @@ def cast_rays(
         disks: ``(W, N, 3)`` rows ``(x, y, r)`` (the sections at the lidar height).
         disk_valid: ``(W, N)`` bool, which rows are real (padding is ignored).
         boxes: ``(W, M, 5)`` rows ``(x, y, hx, hy, yaw)``; ``box_valid``: ``(W, M)``.
+        beams: for evenly spaced beams, ``(yaw (W,), angle0, spacing, n, full)``: disks are then
+            tested only on the beams that can reach them (the same result, far fewer pairs).
 
     Returns:
         ``ranges`` ``(W, B)`` (``R`` where nothing is hit within ``R``) and ``hit`` ``(W, B)``.
@@ -135,8 +188,9 @@ def cast_rays(
     D = np.asarray(directions, dtype=float)
     if O.ndim != 2 or O.shape[1] != 2 or D.ndim != 3 or D.shape[0] != len(O) or D.shape[2] != 2:
         raise InputError(f"origins must be (W, 2) and directions (W, B, 2), got {O.shape} and {D.shape}")
+    near_disks = _nearby_disks(O, disks, disk_valid, max_range)
     t = np.minimum(
-        _ray_disks(O, D, *_nearby_disks(O, disks, disk_valid, max_range)),
+        _ray_disks(O, D, *near_disks) if beams is None else _ray_disks_by_beam(O, D, *near_disks, beams),
         _ray_boxes(O, D, *_nearby_boxes(O, boxes, box_valid, max_range)),
     )
     hit = t <= max_range
@@ -275,7 +329,11 @@ def cast_batch(lidars: Sequence[AnalyticLidar], poses: Sequence[Pose2D]) -> tupl
     D = np.stack([li.ray_directions(po) for li, po in zip(lidars, poses, strict=True)])
     disks, disk_valid = _pad([li.disks for li in lidars], 3)
     boxes, box_valid = _pad([li.boxes for li in lidars], 5)
-    return cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid)
+    beams = None
+    if all(li.fov == first.fov for li in lidars[1:]):
+        yaw = np.array([po.yaw for po in poses])
+        beams = (yaw, float(first.angles[0]), first.beam_spacing, first.n_beams, math.isclose(first.fov, 2 * math.pi))
+    return cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid, beams)
 
 
 def scan_batch(

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 
 from envs.lidar import Lidar
 from envs.movers import MOVER_HEIGHT, MoverBodies
-from envs.raycast import BULLET_RAY_TOLERANCE, AnalyticLidar, cast_rays, scan_batch
+from envs.raycast import BULLET_RAY_TOLERANCE, AnalyticLidar, cast_batch, cast_rays, scan_batch
 from envs.robots import make_robot
 from envs.scene import ROBOT_GROUP, BulletScene
 from envs.world_map import WorldMap
@@ -323,3 +323,36 @@ def test_hit_point_is_on_the_surface(x, y, r, a, hx, hy, yaw):
         assert abs(world.distance((o + t * d)[None])[0]) < 1e-9
         s = np.linspace(0, t, 200, endpoint=False)
         assert (world.distance(o + s[:, None] * d) > 0).all()
+
+
+@pytest.mark.parametrize("fov", [2 * math.pi, 1.5 * math.pi, 2 * math.pi - 0.05, 0.7])
+def test_beam_culled_cast_equals_the_dense_cast(fov):
+    """cast_batch tests each disk only on the beams within its angular extent; the ranges and
+    hits equal the dense (every ray x every disk) cast bit for bit, on random worlds and poses,
+    disks behind the robot, around it and containing it included."""
+    rng = np.random.default_rng(int(fov * 1000))
+    for _ in range(20):
+        lidars, poses = [], []
+        for _ in range(int(rng.integers(1, 5))):
+            world = _yawed_world(rng)
+            lidar = AnalyticLidar(n_beams=int(rng.integers(3, 400)), fov=fov, max_range=float(rng.uniform(1, 8)))
+            lidar.set_world(world)
+            movers = rng.uniform(0, 10, (int(rng.integers(0, 4)), 2))
+            lidar.set_movers(movers, 0.3, MOVER_HEIGHT)
+            lidars.append(lidar)
+            poses.append(Pose2D(*rng.uniform([-1, -1, -4 * math.pi], [11, 11, 4 * math.pi])))
+        # One batch needs one beam layout: give every lidar the first one's.
+        for li in lidars[1:]:
+            li.n_beams, li.max_range, li.angles, li.beam_spacing, li._dirs = (
+                lidars[0].n_beams, lidars[0].max_range, lidars[0].angles, lidars[0].beam_spacing, lidars[0]._dirs,
+            )  # fmt: skip
+        got_r, got_h = cast_batch(lidars, poses)
+        for i, (li, pose) in enumerate(zip(lidars, poses, strict=True)):
+            D = li.ray_directions(pose)[None]
+            disks, boxes = li.disks[None], li.boxes[None]
+            want_r, want_h = cast_rays(
+                pose.translation[None], D, li.max_range, disks, np.ones(disks.shape[:2], bool), boxes,
+                np.ones(boxes.shape[:2], bool),
+            )  # fmt: skip
+            np.testing.assert_array_equal(got_r[i], want_r[0])
+            np.testing.assert_array_equal(got_h[i], want_h[0])
