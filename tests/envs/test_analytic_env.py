@@ -177,3 +177,14 @@ def test_bad_physics_is_rejected():
         assert env.render().ndim == 3
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("env_id", ["SOSNav/LTurn-v0", "SOSNav/Forest-v0"])
+def test_check_env_passes_with_the_analytic_backend(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, physics="analytic")
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
