@@ -21,6 +21,7 @@ from gymnasium import spaces
 from sos_safety import ConfigError, InputError, Pose2D, Shape, se2_exp, se2_log
 from sos_safety.geometry import wrap_angle
 
+from .analytic_scene import AnalyticMoverBodies, AnalyticScene
 from .fault_injection import CommandPipeline, ScanStream, corrupt_scan, scale_segments
 from .faults import Faults
 from .free_region import FreeRegion, FreeRegionExtractor
@@ -30,6 +31,7 @@ from .local_planner import LocalPlanner
 from .movers import MoverBodies, Movers, polygon_circle_distance
 from .obstacle_memory import ObstacleMemory
 from .options import check_number
+from .raycast import AnalyticLidar
 from .rendering import TopDownRenderer
 from .robots import footprint_polygon, inscribed_radius, make_robot
 from .scene import ROBOT_GROUP, BulletScene
@@ -46,6 +48,9 @@ MIN_CONTROL_RATE = 1.0
 #: How the global path is made when a world or a reset gives none: the straight line from start
 #: to goal (the paper's forest protocol), or a footprint-aware route (:mod:`envs.global_planner`).
 GLOBAL_PATHS = ("straight", "route")
+#: Contact and lidar backends: PyBullet (``BulletScene``, ``rayTestBatch``), or closed form
+#: (:mod:`envs.analytic_scene`, :mod:`envs.raycast`; no physics client, same bodies and margins).
+PHYSICS = ("bullet", "analytic")
 #: Defaults of the moving obstacles (people): radius, m; speed bound, m/s.
 MOVER_RADIUS = 0.25
 MOVER_SPEED = 0.8
@@ -180,9 +185,15 @@ class PlanarNavEnv(gym.Env):
         obstacle_memory: bool = True,
         memory_age: float = 2.0,
         global_path: str = "straight",
+        physics: str = "bullet",
         render_mode: str | None = None,
     ):
         super().__init__()
+        if physics not in PHYSICS:
+            raise ConfigError(f"physics must be one of {', '.join(PHYSICS)}, got {physics!r}")
+        if physics == "analytic" and render_mode == "human":
+            raise ConfigError("physics='analytic' has no window: use render_mode='rgb_array' or physics='bullet'")
+        self.physics = physics
         self.robot: Shape = make_robot(robot)
         self.control_rate = check_number("control_rate", control_rate)
         if self.control_rate < MIN_CONTROL_RATE:
@@ -231,19 +242,25 @@ class PlanarNavEnv(gym.Env):
         self.assumed_mover_speed = self.mover_speed if self.n_movers else 0.0
         self._check_mover_speed()
 
-        self._scene = BulletScene(gui=render_mode == "human")
-        try:
-            self._lidar = Lidar(
-                self._scene.client,
-                n_beams=lidar_beams,
-                fov=lidar_fov,
-                max_range=lidar_range,
-                noise_std=lidar_noise,
-                ignore_group=ROBOT_GROUP,
+        if physics == "analytic":
+            self._lidar = AnalyticLidar(
+                n_beams=lidar_beams, fov=lidar_fov, max_range=lidar_range, noise_std=lidar_noise
             )
-        except ConfigError:
-            self._scene.close()  # do not leak the physics client of a rejected configuration
-            raise
+            self._scene = AnalyticScene(self._lidar)
+        else:
+            self._scene = BulletScene(gui=render_mode == "human")
+            try:
+                self._lidar = Lidar(
+                    self._scene.client,
+                    n_beams=lidar_beams,
+                    fov=lidar_fov,
+                    max_range=lidar_range,
+                    noise_std=lidar_noise,
+                    ignore_group=ROBOT_GROUP,
+                )
+            except ConfigError:
+                self._scene.close()  # do not leak the physics client of a rejected configuration
+                raise
         self.lidar_range = self._lidar.max_range
         f = self.faults
         # Range noise can put a return behind the true surface: the faces keep three standard
@@ -554,7 +571,12 @@ class PlanarNavEnv(gym.Env):
             rng=self.np_random,
         )
         if self._mover_bodies is None or self._mover_bodies_built != self._scene_generation:
-            self._mover_bodies = MoverBodies(self._scene.client, self.n_movers, self.mover_radius, gui=self._scene.gui)
+            if self.physics == "analytic":
+                self._mover_bodies = AnalyticMoverBodies(self._lidar, self.n_movers, self.mover_radius)
+            else:
+                self._mover_bodies = MoverBodies(
+                    self._scene.client, self.n_movers, self.mover_radius, gui=self._scene.gui
+                )
             self._mover_bodies_built = self._scene_generation
         self._mover_bodies.set_positions(self._movers.positions(0.0))
 
@@ -597,6 +619,15 @@ class PlanarNavEnv(gym.Env):
         return dataclasses.replace(world, start=start, goal=goal, path=path)
 
     def step(self, action):
+        return self._step_observe(self._step_act(action))
+
+    def _step_act(self, action) -> dict:
+        """The first half of :meth:`step`: validate ``action``, move, judge contact, reward terms.
+        Returns what :meth:`_step_observe` needs (the vector env casts the lidar between them)."""
+        return self._step_contact(self._step_move(action))
+
+    def _step_move(self, action) -> tuple[Pose2D, list[Segment]]:
+        """Validate ``action`` and execute it; returns the pose before and the executed motion."""
         if self.world is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.asarray(action, dtype=float).reshape(-1)
@@ -617,7 +648,11 @@ class PlanarNavEnv(gym.Env):
         self.steps += 1
         self.trajectory.append(self.pose.translation)
         self._update_odometry(start)
+        return start, segments
 
+    def _step_contact(self, moved: tuple[Pose2D, list[Segment]]) -> dict:
+        """Judge contact along the motion just executed, count onsets, reward terms."""
+        start, segments = moved
         # Contact onsets: a contact during this step's motion that did not carry over from the
         # end of the previous step. Judged on the true body; the footprint prism's separately.
         t0 = time.perf_counter()
@@ -645,17 +680,31 @@ class PlanarNavEnv(gym.Env):
             "goal": w["goal"] * float(reached),
         }
         self._progress = progress
-        obs, info = self._sense(
-            contact=contact,
-            onsets=(onset, footprint_onset, at_fault_onset, mover_onset),
-            terms=terms,
-            t_collision=t_collision,
-            reached=reached,
-        )
+        return {
+            "contact": contact,
+            "onsets": (onset, footprint_onset, at_fault_onset, mover_onset),
+            "terms": terms,
+            "t_collision": t_collision,
+            "reached": reached,
+        }
+
+    def _step_observe(self, acted: dict):
+        """The second half of :meth:`step`: sense, plan, extract the free region, end the episode?"""
+        reached, onset, terms = acted["reached"], acted["onsets"][0], acted["terms"]
+        obs, info = self._sense(**acted)
         terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
             self.render()
         return obs, float(sum(terms.values())), terminated, False, info
+
+    def _scan_due(self) -> bool:
+        """A lidar scan is taken at the next :meth:`_receive_scans` (put the movers where the
+        lidar will see them: the vector env casts the scans of all its envs at once)."""
+        if not self._scans.due(self.time):
+            return False
+        if self._mover_bodies is not None:
+            self._mover_bodies.set_positions(self._movers.positions(self.time))
+        return True
 
     def _receive_scans(self) -> None:
         """Take the scan due now (from the true pose, the movers where they are now), corrupt it
