@@ -168,8 +168,6 @@ def make_task_vector_env(
     env by default; ``"sync"`` steps single PyBullet envs in turn), then the batched safety
     filter when ``filtered``, actions rescaled from ``[-1, 1]`` and the compact observation; the
     same stack as :func:`agents.rl.env.make_task_env`, row by row."""
-    from sos_safety import VectorSafetyFilter
-
     if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
         raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
     env = gym.make_vec(
@@ -182,6 +180,8 @@ def make_task_vector_env(
     twist_scale = np.array([_sub_env_attr(env, "v_max")] * 2 + [_sub_env_attr(env, "omega_max")], dtype=float)
     lidar_range = float(_sub_env_attr(env, "lidar_range"))
     if filtered:
+        from sos_safety import VectorSafetyFilter
+
         env = VectorSafetyFilter(env)
     unit = np.ones(3, dtype=np.float32)
     env = RescaleAction(env, -unit, unit)

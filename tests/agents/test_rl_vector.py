@@ -83,3 +83,40 @@ def test_adapter_refuses_what_it_cannot_drive():
         SB3VectorEnv(make())
     with pytest.raises(ConfigError, match="autoreset"):
         SB3VectorEnv(SyncVectorEnv([make] * 2, autoreset_mode=AutoresetMode.DISABLED))
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+def test_task_vector_env_rows_are_the_single_task_envs(filtered):
+    """Row i of the batched task stack is the single stack (analytic physics, as the vector env
+    uses) seeded seed + i: the same compact observations, rewards and ends, step by step."""
+    from dataclasses import replace
+
+    from agents.rl import ForestTask, make_task_env
+    from agents.rl.vector import make_task_vector_env
+
+    task = replace(ForestTask(), length=6.0, max_episode_steps=15)
+    n, seed = 2, 21
+    vec = make_task_vector_env(task, filtered, n)
+    singles = [make_task_env(task, filtered, physics="analytic") for _ in range(n)]
+    try:
+        obs, _ = vec.reset(seed=seed)
+        for i, env in enumerate(singles):
+            assert np.array_equal(obs[i], env.reset(seed=seed + i)[0])
+        rng = np.random.default_rng(5)
+        for _ in range(14):  # within one episode: no autoreset step to line up
+            actions = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
+            obs, rewards, terminated, truncated, infos = vec.step(actions)
+            for i, env in enumerate(singles):
+                o, r, term, trunc, info = env.step(actions[i])
+                assert np.array_equal(obs[i], o)
+                assert rewards[i] == pytest.approx(r, abs=1e-12)
+                assert (terminated[i], truncated[i]) == (term, trunc)
+                if filtered:
+                    assert np.allclose(infos["filtered_action"][i], info["filtered_action"], atol=1e-9)
+                    assert infos["certified"][i] == info["certified"]
+            if np.any(terminated | truncated):
+                break
+    finally:
+        vec.close()
+        for env in singles:
+            env.close()
