@@ -23,9 +23,9 @@ import numpy as np
 
 from .certificates import SupportEvaluator
 from .certify import sampling_resolution, sweep_margin
-from .geometry import Polytope, Pose2D, Shape
+from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .kinematics import SCREW_W_VALUES, screw_rotation, screw_translation_matrix
-from .qp2d import solve_qp2_batch
+from .qp2d import pinv2, solve_qp2_batch
 
 #: Every face bound is tightened by this much so that commands on a face stay strictly inside.
 FEASIBILITY_SHRINK = 1e-9
@@ -77,6 +77,40 @@ class ScrewBranches:
             ]
         self.R_end = {w: screw_rotation(w, theta) for w in SCREW_W_VALUES}
         self.M_end = {w: screw_translation_matrix(w, theta) for w in SCREW_W_VALUES}
+        self._build_tables()
+
+    def _build_tables(self) -> None:
+        """Everything of the branch programs that depends only on the robot and the config,
+        stacked for the vectorized solve (:meth:`solve_arrays`)."""
+        cfg = self.config
+        steps = [(k, R, M, margin) for k, w in enumerate(SCREW_W_VALUES) for (R, M, margin) in self._steps[w]]
+        self._step_R = np.array([R for (_, R, _, _) in steps])  # (S, 2, 2)
+        self._step_M = np.array([M for (_, _, M, _) in steps])
+        self._step_margin = np.array([margin for (_, _, _, margin) in steps])
+        counts = [len(self._steps[w]) for w in SCREW_W_VALUES]
+        self._n_steps = max(counts)
+        # Step indices of each branch's rows (a branch with fewer steps repeats its last one:
+        # repeated rows change neither the feasible set nor the optimum).
+        first = np.cumsum([0] + counts[:-1])
+        self._branch_steps = np.array(
+            [[f + min(j, c - 1) for j in range(self._n_steps)] for f, c in zip(first, counts, strict=True)]
+        )  # (3, n_steps)
+        self._uniform = all(c == 1 for c in counts)
+        # The support bound h(R_s^T a) for the fixed sub-step rotations R_s, in one product:
+        # for a polygon max_j a^T (R_s x_j) (vertices x_j); for the ellipse |diag(a, b) R_s^T a|.
+        if isinstance(self.robot, Polygon) and self.support.exact:
+            self._support_kind, self._support_table = "vertices", self._step_R @ self.robot.vertices.T  # (S, 2, nv)
+        elif isinstance(self.robot, Ellipse) and self.support.exact:
+            self._support_kind, self._support_table = "ellipse", self._step_R * np.asarray(self.robot.semi_axes)
+        else:
+            self._support_kind, self._support_table = "evaluator", None
+        M = np.array([self.M_end[w] for w in SCREW_W_VALUES])  # (3, 2, 2)
+        QM = cfg.Q_p @ M
+        self._H = M.transpose(0, 2, 1) @ QM  # (3, 2, 2), constant per branch
+        self._H_pinv = pinv2(self._H)
+        self._QM = QM
+        self._vec_R_end = np.array([self.R_end[w].reshape(-1, order="F") for w in SCREW_W_VALUES])  # (3, 4)
+        self._w = np.array(SCREW_W_VALUES)
 
     def constraints(self, region: Polytope) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """``(G, h)`` of every branch: ``G v <= h`` certifies every face (and sub-step)."""
@@ -115,16 +149,51 @@ class ScrewBranches:
 
     def solve(self, reference: Pose2D, region: Polytope) -> list[BranchResult]:
         """Global optimum of each branch (``v_hat is None`` where a branch is infeasible)."""
-        probs = self.problems(reference, region)
-        # One batched call for the three branches; shorter constraint lists are padded by
-        # repeating a row, which changes neither the feasible set nor the candidates' optimum.
-        m = max(p.G.shape[0] for p in probs)
-        G = np.stack([np.concatenate([p.G, np.repeat(p.G[-1:], m - p.G.shape[0], 0)]) for p in probs])
-        h = np.stack([np.concatenate([p.h, np.repeat(p.h[-1:], m - p.h.shape[0])]) for p in probs])
-        H = np.stack([p.H for p in probs])
-        g = np.stack([p.g for p in probs])
-        v, f = solve_qp2_batch(H, g, G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK)
-        return [BranchResult(p.w, v[k] if np.isfinite(f[k]) else None, float(f[k] + p.c)) for k, p in enumerate(probs)]
+        v, cost = self.solve_arrays(
+            region.A[None], region.b[None], reference.translation[None], reference.rotation.reshape(1, 4, order="F")
+        )
+        finite = np.isfinite(cost[0])
+        return [
+            BranchResult(w, v[0, k] if finite[k] else None, float(cost[0, k])) for k, w in enumerate(SCREW_W_VALUES)
+        ]
+
+    def solve_arrays(
+        self, A: np.ndarray, b: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The three branch programs of ``N`` scenarios in one vectorized solve.
+
+        ``A (N, m, 2)`` and ``b (N, m)``: the regions (unit rows; a region with fewer faces is
+        padded by repeating one of its rows), ``p_r (N, 2)`` and ``vec_R_r (N, 4)`` (column-major
+        ``vec R_r``): the references. Returns ``v (N, 3, 2)`` (NaN where a branch is infeasible)
+        and the costs ``J (N, 3)`` (``inf`` there), branches in the order of ``SCREW_W_VALUES``.
+        """
+        N, m = b.shape
+        Ab = A[:, None]  # (N, 1, m, 2)
+        if self._support_kind == "vertices":
+            hA = (Ab @ self._support_table).max(axis=3)  # (N, S, m)
+        elif self._support_kind == "ellipse":
+            X = Ab @ self._support_table
+            hA = np.hypot(X[..., 0], X[..., 1])
+        else:
+            hA = self.support(Ab @ self._step_R)
+        G = Ab @ self._step_M  # (N, S, m, 2): a_i^T M_s
+        h = b[:, None, :] - self._step_margin[:, None] - hA  # (N, S, m)
+        if self._uniform:  # one step per branch: the rows are already in branch order
+            G = G.reshape(N * 3, m, 2)
+            h = h.reshape(N * 3, m)
+        else:
+            G = G[:, self._branch_steps].reshape(N * 3, self._n_steps * m, 2)
+            h = h[:, self._branch_steps].reshape(N * 3, self._n_steps * m)
+        g = -(p_r[:, None, None, :] @ self._QM)[:, :, 0, :]  # (N, 3, 2): -(Q_p M)^T p_r
+        x0 = -(g[:, :, None, :] @ self._H_pinv)[:, :, 0, :]  # -pinv(H) g (H symmetric)
+        e_R = self._vec_R_end - vec_R_r[:, None, :]  # (N, 3, 4)
+        Q_p, Q_R = self.config.Q_p, self.config.Q_R
+        c = ((p_r @ Q_p) * p_r).sum(axis=1)[:, None] + ((e_R @ Q_R) * e_R).sum(axis=2)
+        H = np.broadcast_to(self._H, (N, 3, 2, 2)).reshape(N * 3, 2, 2)
+        v, f = solve_qp2_batch(
+            H, g.reshape(N * 3, 2), G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK, x0=x0.reshape(N * 3, 2)
+        )
+        return v.reshape(N, 3, 2), f.reshape(N, 3) + c
 
     @staticmethod
     def max_scale(G: np.ndarray, h: np.ndarray, v: np.ndarray) -> float | None:

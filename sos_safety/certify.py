@@ -177,3 +177,97 @@ def certify_twist(
             worst = Certificate(c.margin - need >= 0.0, c.margin - need, c.face, c.method, c.resolution)
     assert worst is not None
     return worst
+
+
+# --------------------------------------------------------------------------------------------
+# Batched planar checks (the controller's fast path and its batched solve)
+# --------------------------------------------------------------------------------------------
+def planar_slacks(robot: Shape, A: np.ndarray, b: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``b_i - max_{x in A} a_i^T (R x + p)`` for a batch of planar regions and poses.
+
+    ``A (N, m, 2)`` (unit rows; a region padded by repeating a row is fine), ``b (N, m)``, and
+    ``n`` poses per region: ``R (N, n, 2, 2)``, ``p (N, n, 2)``. Returns ``(N, n, m)``, by the same
+    geometry as :func:`face_slacks` (vertices, closed-form support function, or boundary samples
+    minus :func:`sampling_resolution`), not by the SOS bounds of the controller.
+    """
+    Ab = A[:, None]  # (N, 1, m, 2)
+    bb = b[:, None, :]
+    if isinstance(robot, Polygon) or not isinstance(robot, Ellipse):
+        pts = robot.vertices if isinstance(robot, Polygon) else _samples(robot)
+        Z = pts @ R.transpose(0, 1, 3, 2) + p[:, :, None, :]  # (N, n, k, 2)
+        slack = (bb[..., None] - Ab @ Z.transpose(0, 1, 3, 2)).min(axis=3)
+        return slack if isinstance(robot, Polygon) else slack - sampling_resolution(robot)
+    D = Ab @ R  # rows (R^T a_i)^T
+    h = np.sqrt(((D * np.asarray(robot.semi_axes)) ** 2).sum(axis=3))
+    return bb - (Ab @ p[..., None])[..., 0] - h
+
+
+def se2_exp_batch(v: np.ndarray, wz: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sos_safety.kinematics.se2_exp` for the twists ``(v_x, v_y, omega_z)`` held for the
+    times ``dt``, broadcast: ``v (..., 2)``, ``wz (...)``, ``dt (...)``; returns ``R (..., 2, 2)``
+    and ``p (..., 2)``."""
+    phi = wz * dt
+    small = np.abs(phi) < 1e-9
+    sin, cos = np.sin(phi), np.cos(phi)
+    if small.any():
+        safe = np.where(small, 1.0, phi)
+        # Second-order series of sin(phi)/phi and (1 - cos(phi))/phi near 0.
+        a = np.where(small, 1.0 - phi * phi / 6.0, sin / safe)
+        c = np.where(small, phi / 2.0, 2.0 * np.sin(0.5 * phi) ** 2 / safe)
+    else:
+        a, c = sin / phi, 2.0 * np.sin(0.5 * phi) ** 2 / phi  # 2 sin^2(phi / 2) = 1 - cos(phi)
+    vx, vy = v[..., 0], v[..., 1]
+    p = np.empty(np.broadcast(vx, phi).shape + (2,))
+    p[..., 0] = (a * vx - c * vy) * dt
+    p[..., 1] = (c * vx + a * vy) * dt
+    R = np.empty(phi.shape + (2, 2))
+    R[..., 0, 0] = R[..., 1, 1] = cos
+    R[..., 0, 1] = -sin
+    R[..., 1, 0] = sin
+    return R, p
+
+
+def certify_screw_motions(
+    robot: Shape,
+    A: np.ndarray,
+    b: np.ndarray,
+    w: np.ndarray,
+    v_hat: np.ndarray,
+    theta: float,
+    substeps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`certify_screw_motion` for ``N`` planar regions and commands at once.
+
+    ``A (N, m, 2)``, ``b (N, m)`` (unit rows, padded by repeating a row where regions have fewer
+    faces), ``w (N,)``, ``v_hat (N, 2)``. Returns the margins ``(N,)`` and faces ``(N,)`` that
+    :func:`certify_screw_motion` returns for each, computed the same way: the pose of the twist
+    ``(v_hat, w)`` held for ``theta`` by the SE(2) exponential (not the controller's screw
+    matrices), the robot's exact geometry, and with ``substeps`` the sub-step poses of a rotating
+    command minus the arc bound of :func:`certify_twist`.
+    """
+    w = np.asarray(w, dtype=float)
+    v = np.asarray(v_hat, dtype=float)
+    n = 1 if substeps is None else int(substeps)
+    k = np.arange(1, n + 1)
+    R, p = se2_exp_batch(v[:, None, :], w[:, None], theta * k / n)
+    worst_face = planar_slacks(robot, A, b, R, p)  # (N, n, m)
+    face = worst_face.argmin(axis=2)
+    slack = worst_face.min(axis=2)  # (N, n)
+    if substeps is not None:
+        step = theta / n
+        need = 0.5 * (robot.radius * (w * step) ** 2 + np.hypot(v[:, 0], v[:, 1]) * np.abs(w) * step * step)
+        slack = slack - need[:, None]
+        # a translation (w == 0) is certified by its end pose alone, as certify_twist does
+        slack[w == 0.0, :-1] = np.inf
+    i = slack.argmin(axis=1)
+    rows = np.arange(slack.shape[0])
+    return slack[rows, i], face[rows, i]
+
+
+def planar_method(robot: Shape) -> tuple[str, float]:
+    """The :attr:`Certificate.method` and ``resolution`` of the checks of a planar robot."""
+    if isinstance(robot, Polygon):
+        return "vertices", 0.0
+    if isinstance(robot, Ellipse):
+        return "support_function", 0.0
+    return "boundary_sampling", sampling_resolution(robot)

@@ -58,7 +58,7 @@ import numpy as np
 
 from .branches import FEASIBILITY_SHRINK, ScrewBranches
 from .certificates import support_evaluator
-from .certify import Certificate, certify, certify_screw_motion
+from .certify import Certificate, certify, certify_screw_motions, planar_method
 from .exceptions import ConfigError, GeometryError, InputError
 from .geometry import Polytope, Pose2D, Shape
 from .geometry3d import Pose3D
@@ -316,6 +316,7 @@ class SafeTwistController:
         else:
             self.spatial = None
             self.branches = ScrewBranches(robot, config, self.support)
+            self._check_method = planar_method(robot)
 
     @property
     def dim(self) -> int:
@@ -363,12 +364,19 @@ class SafeTwistController:
             return self._zero(reference, start, "stopped", t0, {"error": "solver raised"})
         if status == "stopped":
             return self._zero(reference, start, "stopped", t0, extras)
-        cert = certify_screw_motion(self.robot, region, w, v, self.config.theta, self._substeps)
+        cert = self._check_commands(region.A[None], region.b[None], np.array([w]), np.asarray(v)[None])[0]
         if not cert.contained:
             logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
             extras["rejected_margin"] = cert.margin
             return self._zero(reference, start, "stopped", t0, extras)
         return self._make(w, v, reference, cert, status, t0, extras)
+
+    def _check_commands(self, A: np.ndarray, b: np.ndarray, w: np.ndarray, v: np.ndarray) -> list[Certificate]:
+        """The independent check of planar commands (:func:`sos_safety.certify.certify_screw_motions`:
+        the SE(2) exponential of each twist and the robot's exact geometry, nothing of the solver)."""
+        margins, faces = certify_screw_motions(self.robot, A, b, w, v, self.config.theta, self._substeps)
+        method, res = self._check_method
+        return [Certificate(m >= 0.0, m, f, method, res) for m, f in zip(margins.tolist(), faces.tolist(), strict=True)]
 
     def _solve_spatial(self, reference: Pose3D, region: Polytope, start: Certificate, t0: float) -> Solution:
         try:
@@ -391,6 +399,10 @@ class SafeTwistController:
             pose = screw_pose3(w, v_hat, self.config.theta)
         else:
             pose = screw_pose(w, v_hat, self.config.theta)
+        return self._pose_cost(pose, reference)
+
+    def _pose_cost(self, pose: Pose2D | Pose3D, reference) -> float:
+        """``J`` of a reached pose (the errors to ``reference``)."""
         e_p = pose.translation - reference.translation
         e_R = (pose.rotation - reference.rotation).reshape(-1, order="F")
         return float(e_p @ self.config.Q_p @ e_p + e_R @ self.config.Q_R @ e_R)
@@ -529,7 +541,7 @@ class SafeTwistController:
         return Solution(
             twist=twist,
             pose=pose,
-            cost=self.cost(w, v, reference),
+            cost=self._pose_cost(pose, reference),
             certified=bool(cert.contained),
             status=status,
             solve_time=time.perf_counter() - t0,

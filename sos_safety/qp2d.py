@@ -27,6 +27,8 @@ import numpy as np
 
 _DET_TOL = 1e-14
 _FIXED_PHI = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
+#: Newton polish of the circle's stationary angles stops once no step exceeds this (rad).
+POLISH_STOP = 1e-14
 
 
 @lru_cache(maxsize=64)
@@ -34,21 +36,25 @@ def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(m, 1)
 
 
-def _pinv_solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """``-pinv(H) g`` for a batch of 2x2 PSD ``H`` (closed form)."""
-    a, b, d = H[:, 0, 0], H[:, 0, 1], H[:, 1, 1]
+def pinv2(H: np.ndarray) -> np.ndarray:
+    """Pseudo-inverses of a batch of 2x2 PSD ``H`` (closed form)."""
+    a, b, d = H[..., 0, 0], H[..., 0, 1], H[..., 1, 1]
     det = a * d - b * b
     tr = a + d
     full = det > 1e-12 * tr * tr
     inv = np.empty_like(H)
     safe_det = np.where(full, det, 1.0)
-    inv[:, 0, 0], inv[:, 1, 1] = d / safe_det, a / safe_det
-    inv[:, 0, 1] = inv[:, 1, 0] = -b / safe_det
+    inv[..., 0, 0], inv[..., 1, 1] = d / safe_det, a / safe_det
+    inv[..., 0, 1] = inv[..., 1, 0] = -b / safe_det
     # rank one: H = lambda e e^T with lambda = trace, pinv = H / lambda^2
     safe_tr = np.where(tr > 1e-300, tr, 1.0)
-    rank1 = (H / (safe_tr * safe_tr)[:, None, None]) * (tr > 1e-300)[:, None, None]
-    inv = np.where(full[:, None, None], inv, rank1)
-    return -np.einsum("bij,bj->bi", inv, g)
+    rank1 = (H / (safe_tr * safe_tr)[..., None, None]) * (tr > 1e-300)[..., None, None]
+    return np.where(full[..., None, None], inv, rank1)
+
+
+def _pinv_solve(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``-pinv(H) g`` for a batch of 2x2 PSD ``H`` (closed form)."""
+    return -(pinv2(H) @ g[:, :, None])[:, :, 0]
 
 
 def _circle_stationary(H: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
@@ -58,85 +64,117 @@ def _circle_stationary(H: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
     ``A1 = (H11 - H22)/2``, ``B1 = H12``; times ``2 z^2`` with ``z = exp(i phi)`` this is the
     quartic ``r(B1 + i A1) z^4 + (g2 + i g1) z^3 + (g2 - i g1) z + r(B1 - i A1)``.
     """
-    A1 = 0.5 * (H[:, 0, 0] - H[:, 1, 1])
-    B1 = H[:, 0, 1]
-    g1, g2 = g[:, 0], g[:, 1]
-    c4 = r * (B1 + 1j * A1)
-    c3 = g2 + 1j * g1
-    c1 = g2 - 1j * g1
-    c0 = r * (B1 - 1j * A1)
-    scale = np.maximum.reduce([np.abs(c4), np.abs(c3), np.abs(c0)]) + 1e-300
+    c4 = r * (H[:, 0, 1] + 0.5j * (H[:, 0, 0] - H[:, 1, 1]))  # r (B1 + i A1)
+    c3 = g[:, 1] + 1j * g[:, 0]  # g2 + i g1
+    a4 = np.abs(c4)
+    scale = np.maximum(a4, np.abs(c3)) + 1e-300  # |c0| = |c4|
     # A vanishing leading coefficient sends roots to infinity, where the |z| = 1 filter drops
     # them; keep the companion matrix finite by flooring it.
-    tiny = np.abs(c4) < 1e-13 * scale
-    c4 = np.where(tiny, 1e-13 * scale, c4)
+    lead = np.where(a4 < 1e-13 * scale, 1e-13 * scale, c4)
     comp = np.zeros((H.shape[0], 4, 4), dtype=complex)
-    comp[:, 0, 0] = -c3 / c4
-    comp[:, 0, 2] = -c1 / c4
-    comp[:, 0, 3] = -c0 / c4
+    comp[:, 0, 0] = -c3 / lead
+    comp[:, 0, 2] = -c3.conj() / lead  # c1 = conj(c3)
+    comp[:, 0, 3] = -c4.conj() / lead  # c0 = conj(c4)
     comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
     z = np.linalg.eigvals(comp)
-    phi = np.where(np.abs(np.abs(z) - 1.0) < 1e-4, np.angle(z), np.nan)
-    A1, B1, g1, g2 = (x[:, None] for x in (A1, B1, g1, g2))
-    for _ in range(3):  # Newton polish on f'(phi)
-        s, c, s2, c2 = np.sin(phi), np.cos(phi), np.sin(2 * phi), np.cos(2 * phi)
-        d1 = r * (-A1 * s2 + B1 * c2) - g1 * s + g2 * c
-        d2 = r * (-2 * A1 * c2 - 2 * B1 * s2) - g1 * c - g2 * s
-        ok = np.abs(d2) > 1e-12
-        phi = phi - np.clip(np.where(ok, d1 / np.where(ok, d2, 1.0), 0.0), -0.1, 0.1)
+    phi = np.arctan2(z.imag, z.real)
+    phi[np.abs(np.abs(z) - 1.0) >= 1e-4] = np.nan
+    # Newton polish on f'(phi) / (2r) = Re(c4 e^{2i phi} + c3 e^{i phi}), whose derivative is
+    # -Im(2 c4 e^{2i phi} + c3 e^{i phi}); one complex exponential gives every sine and cosine.
+    c4, c3 = c4[:, None], c3[:, None]
+    for _ in range(3):
+        e = np.exp(1j * phi)
+        q, p = c4 * (e * e), c3 * e
+        d2 = -(2.0 * q + p).imag
+        step = np.zeros_like(phi)
+        np.divide((q + p).real, d2, out=step, where=np.abs(d2) > 1e-12)
+        step = np.minimum(np.maximum(step, -0.1), 0.1)
+        phi = phi - step
+        # Eigenvalues of simple roots are accurate to rounding: once every step is below
+        # POLISH_STOP, further steps (quadratically smaller) would not move a candidate by more.
+        if np.abs(step).max(initial=0.0) <= POLISH_STOP:
+            break
     return phi
 
 
-def candidates(H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray, r: float) -> np.ndarray:
-    """Candidate points ``(B, K, 2)`` for a batch; NaN rows are placeholders."""
+def candidates(
+    H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray, r: float, x0: np.ndarray | None = None
+) -> np.ndarray:
+    """Candidate points ``(B, K, 2)`` for a batch; NaN rows are placeholders.
+
+    Order: the unconstrained minimizer, the minimizers on the ``m`` lines, the ``2m`` line-circle
+    intersections, the ``m (m - 1) / 2`` line-line intersections, the circle points.
+    ``x0`` (optional, ``(B, 2)``): the unconstrained minimizers ``-pinv(H) g`` when the caller
+    has them (the controller caches ``pinv(H)``, constant per screw branch).
+    """
     B, m = G.shape[0], G.shape[1]
-    parts = [_pinv_solve(H, g)[:, None, :]]
+    n_pairs = m * (m - 1) // 2
+    C = np.empty((B, 1 + 3 * m + n_pairs + 8, 2))
+    C[:, 0] = _pinv_solve(H, g) if x0 is None else x0
     if m:
-        n2 = np.einsum("bij,bij->bi", G, G)
-        v0 = G * (h / n2)[..., None]
-        d = np.stack([-G[..., 1], G[..., 0]], axis=-1) / np.sqrt(n2)[..., None]
-        Hd = np.einsum("bjk,bik->bij", H, d)
-        dHd = np.einsum("bij,bij->bi", d, Hd)
-        t = -(np.einsum("bij,bij->bi", Hd, v0) + np.einsum("bij,bj->bi", d, g))
-        ok = dHd > _DET_TOL
-        t = np.where(ok, t / np.where(ok, dHd, 1.0), np.nan)
-        parts.append(v0 + t[..., None] * d)
-        s = np.sqrt(r * r - h * h / n2)  # NaN where the line misses the circle
-        parts.append(v0 + s[..., None] * d)
-        parts.append(v0 - s[..., None] * d)
+        Gx, Gy = G[..., 0], G[..., 1]
+        n2 = Gx * Gx + Gy * Gy
+        k = h / n2
+        v0x, v0y = Gx * k, Gy * k  # foot of the perpendicular from the origin on G_i v = h_i
+        inv = 1.0 / np.sqrt(n2)
+        dx, dy = -Gy * inv, Gx * inv  # unit direction of the line
+        Hxx, Hxy, Hyy = H[:, 0, 0, None], H[:, 0, 1, None], H[:, 1, 1, None]
+        Hdx, Hdy = Hxx * dx + Hxy * dy, Hxy * dx + Hyy * dy
+        dHd = dx * Hdx + dy * Hdy
+        t = np.full_like(dHd, np.nan)
+        np.divide(-(Hdx * v0x + Hdy * v0y + dx * g[:, :1] + dy * g[:, 1:]), dHd, out=t, where=dHd > _DET_TOL)
+        s = np.sqrt(r * r - h * k)  # NaN where the line misses the circle
+        L = C[:, 1 : 1 + 3 * m].reshape(B, 3, m, 2)
+        L[..., 0] = v0x[:, None]
+        L[..., 1] = v0y[:, None]
+        L[:, 0, :, 0] += t * dx
+        L[:, 0, :, 1] += t * dy
+        L[:, 1, :, 0] += s * dx
+        L[:, 1, :, 1] += s * dy
+        L[:, 2, :, 0] -= s * dx
+        L[:, 2, :, 1] -= s * dy
         if m > 1:
             i, j = _pairs(m)
-            Gi, Gj, hi, hj = G[:, i], G[:, j], h[:, i], h[:, j]
-            det = Gi[..., 0] * Gj[..., 1] - Gi[..., 1] * Gj[..., 0]
-            ok = np.abs(det) > _DET_TOL * np.sqrt(n2[:, i] * n2[:, j])
-            det = np.where(ok, det, np.nan)
-            x = (hi * Gj[..., 1] - hj * Gi[..., 1]) / det
-            y = (Gi[..., 0] * hj - Gj[..., 0] * hi) / det
-            parts.append(np.stack([x, y], axis=-1))
+            Gix, Giy, Gjx, Gjy = Gx.take(i, axis=1), Gy.take(i, axis=1), Gx.take(j, axis=1), Gy.take(j, axis=1)
+            hi, hj = h.take(i, axis=1), h.take(j, axis=1)
+            det = Gix * Gjy - Giy * Gjx
+            det[np.abs(det) <= _DET_TOL * np.sqrt(n2.take(i, axis=1) * n2.take(j, axis=1))] = np.nan
+            P = C[:, 1 + 3 * m : 1 + 3 * m + n_pairs]
+            np.divide(hi * Gjy - hj * Giy, det, out=P[..., 0])
+            np.divide(Gix * hj - Gjx * hi, det, out=P[..., 1])
     phi = np.concatenate([_circle_stationary(H, g, r), np.broadcast_to(_FIXED_PHI, (B, 4))], axis=1)
-    parts.append(r * np.stack([np.cos(phi), np.sin(phi)], axis=-1))
-    return np.concatenate(parts, axis=1)
+    C[:, -8:, 0] = r * np.cos(phi)
+    C[:, -8:, 1] = r * np.sin(phi)
+    return C
 
 
 def solve_qp2_batch(
-    H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray, r: float, feas_tol: float = 0.0
+    H: np.ndarray,
+    g: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    r: float,
+    feas_tol: float = 0.0,
+    x0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve a batch: ``H (B,2,2)``, ``g (B,2)``, ``G (B,m,2)``, ``h (B,m)``.
 
     Returns the minimizers ``(B, 2)`` (NaN rows where infeasible) and values ``(B,)`` (``inf``
     where infeasible). ``feas_tol`` is the largest violation of ``G v <= h`` accepted; callers
     tighten ``h`` by more than that, so accepted points strictly satisfy the original bounds.
+    ``x0``: optional unconstrained minimizers ``-pinv(H) g`` (see :func:`candidates`).
     """
     with np.errstate(invalid="ignore", divide="ignore"):
-        C = candidates(H, g, G, h, r)
+        C = candidates(H, g, G, h, r, x0)
         norms = np.hypot(C[..., 0], C[..., 1])
-        over = norms > r
-        # points a rounding error outside the disk are pulled onto it
-        C = np.where(over[..., None], C * (r / np.where(over, norms, 1.0))[..., None], C)
+        # points a rounding error outside the disk are pulled onto it (the others are kept:
+        # the factor is exactly 1 for them)
+        C *= np.minimum(1.0, r / norms)[..., None]
         feasible = norms <= r * (1.0 + 1e-9)
         if G.shape[1]:
-            feasible &= np.all(np.einsum("bkj,bij->bki", C, G) <= h[:, None, :] + feas_tol, axis=2)
-        f = np.einsum("bki,bij,bkj->bk", C, H, C) + 2.0 * np.einsum("bki,bi->bk", C, g)
+            feasible &= (C @ G.transpose(0, 2, 1) <= h[:, None, :] + feas_tol).all(axis=2)
+        HC = C @ H  # H symmetric: rows (H c)^T
+        f = ((HC + 2.0 * g[:, None, :]) * C).sum(axis=2)
     f = np.where(feasible, f, np.inf)
     k = np.argmin(f, axis=1)
     rows = np.arange(C.shape[0])
