@@ -240,25 +240,42 @@ def certify_screw_motions(
 
     ``A (N, m, 2)``, ``b (N, m)`` (unit rows, padded by repeating a row where regions have fewer
     faces), ``w (N,)``, ``v_hat (N, 2)``. Returns the margins ``(N,)`` and faces ``(N,)`` that
-    :func:`certify_screw_motion` returns for each, computed the same way: the pose of the twist
-    ``(v_hat, w)`` held for ``theta`` by the SE(2) exponential (not the controller's screw
-    matrices), the robot's exact geometry, and with ``substeps`` the sub-step poses of a rotating
-    command minus the arc bound of :func:`certify_twist`.
+    :func:`certify_screw_motion` returns for each (the twist ``(v_hat, w)`` held for ``theta``,
+    :func:`certify_twists`).
     """
-    w = np.asarray(w, dtype=float)
     v = np.asarray(v_hat, dtype=float)
+    twists = np.concatenate([v, np.asarray(w, dtype=float)[:, None]], axis=1)
+    return certify_twists(robot, A, b, twists, theta, substeps)
+
+
+def certify_twists(
+    robot: Shape,
+    A: np.ndarray,
+    b: np.ndarray,
+    twists: np.ndarray,
+    dt: float,
+    substeps: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`certify_twist` for ``N`` planar regions and twists ``(N, 3)`` at once.
+
+    Computed the same way: the pose of each twist by the SE(2) exponential (not the controller's
+    screw matrices), the robot's exact geometry (:func:`planar_slacks`), and with ``substeps``
+    the sub-step poses of a rotating twist minus the arc bound of :func:`certify_twist`; a
+    translation is certified by its end pose. Returns the margins ``(N,)`` and faces ``(N,)``.
+    """
+    twists = np.asarray(twists, dtype=float)
+    v, wz = twists[:, :2], twists[:, 2]
     n = 1 if substeps is None else int(substeps)
     k = np.arange(1, n + 1)
-    R, p = se2_exp_batch(v[:, None, :], w[:, None], theta * k / n)
-    worst_face = planar_slacks(robot, A, b, R, p)  # (N, n, m)
-    face = worst_face.argmin(axis=2)
-    slack = worst_face.min(axis=2)  # (N, n)
+    R, p = se2_exp_batch(v[:, None, :], wz[:, None], dt * k / n)
+    slacks = planar_slacks(robot, A, b, R, p)  # (N, n, m)
+    face = slacks.argmin(axis=2)
+    slack = slacks.min(axis=2)  # (N, n)
     if substeps is not None:
-        step = theta / n
-        need = 0.5 * (robot.radius * (w * step) ** 2 + np.hypot(v[:, 0], v[:, 1]) * np.abs(w) * step * step)
+        step = dt / n
+        need = 0.5 * (robot.radius * (wz * step) ** 2 + np.hypot(v[:, 0], v[:, 1]) * np.abs(wz) * step * step)
         slack = slack - need[:, None]
-        # a translation (w == 0) is certified by its end pose alone, as certify_twist does
-        slack[w == 0.0, :-1] = np.inf
+        slack[wz == 0.0, :-1] = np.inf  # a translation: its end pose alone, as certify_twist does
     i = slack.argmin(axis=1)
     rows = np.arange(slack.shape[0])
     return slack[rows, i], face[rows, i]

@@ -58,7 +58,7 @@ import numpy as np
 
 from .branches import FEASIBILITY_SHRINK, ScrewBranches
 from .certificates import support_evaluator
-from .certify import Certificate, certify, certify_screw_motions, planar_method
+from .certify import Certificate, certify, certify_screw_motions, planar_method, planar_slacks
 from .exceptions import ConfigError, GeometryError, InputError
 from .geometry import Polytope, Pose2D, Shape
 from .geometry3d import Pose3D
@@ -406,6 +406,165 @@ class SafeTwistController:
         e_p = pose.translation - reference.translation
         e_R = (pose.rotation - reference.rotation).reshape(-1, order="F")
         return float(e_p @ self.config.Q_p @ e_p + e_R @ self.config.Q_R @ e_R)
+
+    # ------------------------------------------------------------------------------------------
+    def solve_batch(self, references, regions) -> list[Solution]:
+        """:meth:`solve` for ``N`` scenarios at once: ``references[k]`` inside ``regions[k]``.
+
+        ``references``: a sequence of :class:`Pose2D` (or ``(x, y, yaw)``) or an ``(N, 3)`` array;
+        ``regions``: a sequence of ``N`` planar :class:`Polytope`, of any face counts. Planar
+        robots with the ``"branch"`` method are solved in one vectorized pass: the regions are
+        padded to the largest face count by repeating their last face, the ``3 N`` branch
+        programs go to one :func:`sos_safety.qp2d.solve_qp2_batch` call, and the start
+        certificates and the independent check of every returned command are batched too. Each
+        returned :class:`Solution` equals :meth:`solve` on the same input (twist, cost, status,
+        certified, margin, extras), except ``solve_time``, which is the batch's wall time
+        divided by ``N``. 3D robots and the ``"moment"`` method are not vectorized: they loop
+        over :meth:`solve`, with the same validation.
+
+        Raises:
+            InputError: the lengths differ, a reference is not a planar pose (or the array is not
+                ``(N, 3)``), or a region is not a planar :class:`Polytope`.
+        """
+        t0 = time.perf_counter()
+        refs = self._batch_references(references)
+        regions = list(regions) if not isinstance(regions, Polytope) else [regions]
+        if len(regions) != len(refs):
+            raise InputError(f"solve_batch got {len(refs)} references but {len(regions)} regions")
+        for k, region in enumerate(regions):
+            if not isinstance(region, Polytope):
+                raise InputError(f"regions[{k}] must be a sos_safety.Polytope, got {type(region).__name__}")
+            if region.dim != self.dim:
+                raise InputError(f"regions[{k}] is {region.dim}D but the robot is {self.dim}D")
+        if not refs:
+            return []
+        if self.dim == 3 or self.method != "branch":
+            return [self.solve(r, g) for r, g in zip(refs, regions, strict=True)]
+        return self._solve_batch_planar(refs, regions, t0)
+
+    def _batch_references(self, references) -> list:
+        if self.dim == 3:
+            return [Pose3D.coerce(r, f"references[{k}]") for k, r in enumerate(references)]
+        if isinstance(references, np.ndarray):
+            if references.ndim != 2 or references.shape[1] != 3:
+                raise InputError(f"references must be an (N, 3) array of (x, y, yaw), got shape {references.shape}")
+            return [Pose2D(*row) for row in references.tolist()]
+        if isinstance(references, Pose2D):
+            return [references]
+        return [Pose2D.coerce(r, f"references[{k}]") for k, r in enumerate(references)]
+
+    @staticmethod
+    def _stack_regions(regions: list[Polytope]) -> tuple[np.ndarray, np.ndarray]:
+        """``A (N, m, 2)`` and ``b (N, m)`` of planar regions, padded to the largest face count by
+        repeating each region's last face (which changes neither the region nor any check)."""
+        N = len(regions)
+        m = max(region.n_faces for region in regions)
+        A = np.empty((N, m, 2))
+        b = np.empty((N, m))
+        for k, region in enumerate(regions):
+            n = region.n_faces
+            A[k, :n], b[k, :n] = region.A, region.b
+            A[k, n:], b[k, n:] = region.A[-1], region.b[-1]
+        return A, b
+
+    def _start_certificates(self, A: np.ndarray, b: np.ndarray) -> list[Certificate]:
+        """What ``certify(robot, region)`` returns for each stacked region, computed at once by
+        the same geometry (:func:`sos_safety.certify.planar_slacks` at the identity pose)."""
+        N = A.shape[0]
+        eye = np.broadcast_to(np.eye(2), (N, 1, 2, 2))
+        slack = planar_slacks(self.robot, A, b, eye, np.zeros((N, 1, 2)))[:, 0]
+        method, res = self._check_method
+        return [
+            Certificate(mg >= 0.0, mg, f, method, res)
+            for mg, f in zip(slack.min(axis=1).tolist(), slack.argmin(axis=1).tolist(), strict=True)
+        ]
+
+    def _solve_batch_planar(self, refs: list[Pose2D], regions: list[Polytope], t0: float) -> list[Solution]:
+        A, b = self._stack_regions(regions)
+        return self._solve_batch_from(refs, A, b, self._start_certificates(A, b), t0)
+
+    def _solve_batch_from(
+        self, refs: list[Pose2D], A: np.ndarray, b: np.ndarray, starts: list[Certificate], t0: float
+    ) -> list[Solution]:
+        """The batched planar solve after validation, given the stacked regions and the start
+        certificates (the batched safety filter has them already)."""
+        N = len(refs)
+        start_margin = np.array([c.margin for c in starts])
+        p_r = np.array([r.translation for r in refs])
+        vec_R_r = np.array([r.rotation.reshape(-1, order="F") for r in refs])
+        error = False
+        try:
+            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
+        except Exception:  # never let a solver failure escape into the control loop
+            logger.exception("batched solver raised; stopping")
+            error = True
+        out: list[Solution | None] = [None] * N
+        found = []
+        if not error:
+            best = costs.argmin(axis=1)  # first minimum: the tie-breaking of min() in _solve_branch
+            rows = np.arange(N)
+            best_cost = costs[rows, best]
+            ok = np.isfinite(best_cost) & (start_margin >= 0.0)
+            found = np.flatnonzero(ok)
+            w_best = self.branches._w[best]
+            v_best = v[rows, best]
+        extras = [{} for _ in range(N)]
+        for k in range(N):
+            if not starts[k].contained:
+                extras[k] = {"start_margin": starts[k].margin}
+            elif error:
+                extras[k] = {"error": "solver raised"}
+            else:
+                extras[k] = {"branch_costs": dict(zip(SCREW_W_VALUES, costs[k].tolist(), strict=True))}
+        moving = []
+        if len(found):
+            certs = self._check_commands(A[found], b[found], w_best[found], v_best[found])
+            for k, cert in zip(found.tolist(), certs, strict=True):
+                if cert.contained:
+                    moving.append((k, cert))
+                else:
+                    logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
+                    extras[k]["rejected_margin"] = cert.margin
+        if moving:
+            # The returned commands, all at once: what _make computes one by one.
+            idx = np.array([k for k, _ in moving])
+            w_m, v_m = w_best[idx], v_best[idx]
+            cfg = self.config
+            twist = cfg.omega_max * np.concatenate([v_m, w_m[:, None]], axis=1)
+            P = (self.branches._M_end_stack[best[idx]] @ v_m[:, :, None])[:, :, 0]
+            yaw = w_m * cfg.theta
+            poses = [Pose2D(x, y, a) for (x, y), a in zip(P.tolist(), yaw.tolist(), strict=True)]
+            cost = self._pose_costs(P, yaw, p_r[idx], vec_R_r[idx])
+            for j, (k, cert) in enumerate(moving):
+                out[k] = Solution(
+                    twist=twist[j],
+                    pose=poses[j],
+                    cost=cost[j],
+                    certified=True,
+                    status="optimal",
+                    solve_time=0.0,
+                    w=int(w_m[j]),
+                    v_hat=v_m[j],
+                    margin=cert.margin,
+                    method=self.method,
+                    extras=extras[k],
+                )
+        for k in range(N):
+            if out[k] is None:
+                status = "unsafe_start" if not starts[k].contained else "stopped"
+                out[k] = self._zero(refs[k], starts[k], status, t0, extras[k])
+        per = (time.perf_counter() - t0) / N
+        for sol in out:
+            object.__setattr__(sol, "solve_time", per)  # frozen dataclass: set once, before it is returned
+        return out
+
+    def _pose_costs(self, P: np.ndarray, yaw: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray) -> list[float]:
+        """``J`` of reached planar poses ``(P, yaw)`` against references, as :meth:`_pose_cost`."""
+        c, s = np.cos(yaw), np.sin(yaw)
+        e_p = P - p_r
+        e_R = np.stack([c, s, -s, c], axis=1) - vec_R_r  # column-major vec R
+        cfg = self.config
+        return (((e_p @ cfg.Q_p) * e_p).sum(axis=1) + ((e_R @ cfg.Q_R) * e_R).sum(axis=1)).tolist()
 
     # ------------------------------------------------------------------------------------------
     def _solve_branch(self, reference, region):

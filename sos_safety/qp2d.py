@@ -27,8 +27,30 @@ import numpy as np
 
 _DET_TOL = 1e-14
 _FIXED_PHI = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
+_FIXED_POINTS = np.stack([np.cos(_FIXED_PHI), np.sin(_FIXED_PHI)], axis=1)
 #: Newton polish of the circle's stationary angles stops once no step exceeds this (rad).
 POLISH_STOP = 1e-14
+
+
+def _eigvals(a: np.ndarray) -> np.ndarray:
+    """Eigenvalues of a stack of finite complex matrices: numpy's LAPACK gufunc itself where
+    available (``np.linalg.eigvals`` adds about 10 us of checks per call, a fifth of the circle
+    step), else ``np.linalg.eigvals``. The companion matrices here are finite by construction."""
+    if _EIGVALS_UFUNC is None:
+        return np.linalg.eigvals(a)
+    with np.errstate(invalid="ignore"):
+        z = _EIGVALS_UFUNC(a, signature="D->D")
+    if np.isnan(z.real).any():  # LAPACK did not converge: fail as np.linalg.eigvals does
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+    return z
+
+
+try:  # numpy >= 1.26 and 2.x ship it under this name; nothing depends on it otherwise
+    from numpy.linalg import _umath_linalg
+
+    _EIGVALS_UFUNC = _umath_linalg.eigvals
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    _EIGVALS_UFUNC = None
 
 
 @lru_cache(maxsize=64)
@@ -76,7 +98,7 @@ def _circle_stationary(H: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
     comp[:, 0, 2] = -c3.conj() / lead  # c1 = conj(c3)
     comp[:, 0, 3] = -c4.conj() / lead  # c0 = conj(c4)
     comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
-    z = np.linalg.eigvals(comp)
+    z = _eigvals(comp)
     phi = np.arctan2(z.imag, z.real)
     phi[np.abs(np.abs(z) - 1.0) >= 1e-4] = np.nan
     # Newton polish on f'(phi) / (2r) = Re(c4 e^{2i phi} + c3 e^{i phi}), whose derivative is
@@ -86,7 +108,7 @@ def _circle_stationary(H: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
         e = np.exp(1j * phi)
         q, p = c4 * (e * e), c3 * e
         d2 = -(2.0 * q + p).imag
-        step = np.zeros_like(phi)
+        step = np.zeros(phi.shape)
         np.divide((q + p).real, d2, out=step, where=np.abs(d2) > 1e-12)
         step = np.minimum(np.maximum(step, -0.1), 0.1)
         phi = phi - step
@@ -121,7 +143,7 @@ def candidates(
         Hxx, Hxy, Hyy = H[:, 0, 0, None], H[:, 0, 1, None], H[:, 1, 1, None]
         Hdx, Hdy = Hxx * dx + Hxy * dy, Hxy * dx + Hyy * dy
         dHd = dx * Hdx + dy * Hdy
-        t = np.full_like(dHd, np.nan)
+        t = np.full(dHd.shape, np.nan)
         np.divide(-(Hdx * v0x + Hdy * v0y + dx * g[:, :1] + dy * g[:, 1:]), dHd, out=t, where=dHd > _DET_TOL)
         s = np.sqrt(r * r - h * k)  # NaN where the line misses the circle
         L = C[:, 1 : 1 + 3 * m].reshape(B, 3, m, 2)
@@ -142,9 +164,10 @@ def candidates(
             P = C[:, 1 + 3 * m : 1 + 3 * m + n_pairs]
             np.divide(hi * Gjy - hj * Giy, det, out=P[..., 0])
             np.divide(Gix * hj - Gjx * hi, det, out=P[..., 1])
-    phi = np.concatenate([_circle_stationary(H, g, r), np.broadcast_to(_FIXED_PHI, (B, 4))], axis=1)
-    C[:, -8:, 0] = r * np.cos(phi)
-    C[:, -8:, 1] = r * np.sin(phi)
+    phi = _circle_stationary(H, g, r)
+    C[:, -8:-4, 0] = r * np.cos(phi)
+    C[:, -8:-4, 1] = r * np.sin(phi)
+    C[:, -4:] = r * _FIXED_POINTS
     return C
 
 
