@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .certify import certify, certify_twist
+from .certify import certify, certify_twist, certify_twists
 from .controller import ControllerConfig, SafeTwistController, Solution
 from .exceptions import ConfigError, InputError
 from .geometry import Polytope, Shape
@@ -157,6 +157,77 @@ class ActionCertifier:
         sol = self.controller._solve_from(se2_exp(a, cfg.dt), region, start, t0)
         status = "failed" if "error" in sol.extras else sol.status
         return self._result(sol.twist, a, sol.certified, status, t0, sol.margin, sol)
+
+    def certify_batch(self, regions, twists) -> list[FilterResult]:
+        """:meth:`__call__` for ``N`` regions and proposals ``(N, 3)`` at once, with the same
+        results (``solve_time`` aside: the batch's wall time divided by ``N``).
+
+        The starts and the proposals' own motions are certified in one vectorized check each
+        (:func:`sos_safety.certify.certify_twists`); the proposals that do not pass go to one
+        :meth:`SafeTwistController.solve_batch`-style vectorized solve. If anything in the batch
+        raises, every proposal is filtered alone by :meth:`__call__` (which never raises past
+        its input checks), so one bad scenario cannot stop the others.
+
+        Raises:
+            InputError: a twist is not three finite numbers, a region is not a planar
+                :class:`Polytope`, or the counts differ.
+        """
+        t0 = time.perf_counter()
+        regions = list(regions)
+        try:
+            arr = np.array(twists, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"twists must be numeric, shape (N, 3), got {twists!r}") from exc
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise InputError(f"twists must have shape (N, 3) = (v_x, v_y, omega_z) per row, got shape {arr.shape}")
+        if arr.shape[0] != len(regions):
+            raise InputError(f"certify_batch got {arr.shape[0]} twists but {len(regions)} regions")
+        props = [_as_twist(a) for a in arr]
+        if self.low is not None:
+            props = [np.maximum(a, self.low) for a in props]
+        if self.high is not None:
+            props = [np.minimum(a, self.high) for a in props]
+        for k, region in enumerate(regions):
+            if not isinstance(region, Polytope) or region.dim != 2:
+                raise InputError(f"regions[{k}] must be a planar sos_safety.Polytope, got {region!r}")
+        if not regions:
+            return []
+        try:
+            results = self._filter_batch(regions, props, t0)
+        except Exception:  # a filter never crashes the control loop: filter each alone instead
+            logger.exception("batched safety filter failed; filtering the proposals one by one")
+            return [self(region, a) for region, a in zip(regions, props, strict=True)]
+        per = (time.perf_counter() - t0) / len(regions)
+        for r in results:
+            object.__setattr__(r, "solve_time", per)  # frozen: set once, before it is returned
+        return results
+
+    def _filter_batch(self, regions: list[Polytope], props: list[np.ndarray], t0: float) -> list[FilterResult]:
+        cfg = self.config
+        ctrl = self.controller
+        A, b = ctrl._stack_regions(regions)
+        starts = ctrl._start_certificates(A, b)
+        P = np.array(props)
+        out: list[FilterResult | None] = [None] * len(regions)
+        if self.pass_through:
+            ok = np.array([s.contained for s in starts])
+            idx = np.flatnonzero(ok)
+            if len(idx):
+                margins, _ = certify_twists(self.robot, A[idx], b[idx], P[idx], cfg.dt, self._substeps)
+                for k, margin in zip(idx.tolist(), margins.tolist(), strict=True):
+                    if margin >= 0.0 and margin >= cfg.margin:
+                        out[k] = self._result(props[k], props[k], True, "passed", t0, margin, None)
+        rest = [k for k, r in enumerate(out) if r is None]
+        if rest:
+            refs = [se2_exp(props[k], cfg.dt) for k in rest]
+            if ctrl.method == "branch":
+                sols = ctrl._solve_batch_from(refs, A[rest], b[rest], [starts[k] for k in rest], t0)
+            else:  # the moment relaxation is not vectorized
+                sols = [ctrl._solve_from(r, regions[k], starts[k], t0) for r, k in zip(refs, rest, strict=True)]
+            for k, sol in zip(rest, sols, strict=True):
+                status = "failed" if "error" in sol.extras else sol.status
+                out[k] = self._result(sol.twist, props[k], sol.certified, status, t0, sol.margin, sol)
+        return out
 
     @staticmethod
     def _result(action, proposed, certified, status, t0, margin, solution) -> FilterResult:

@@ -13,10 +13,11 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from .action_filter import ActionCertifier, FilterResult
 from .controller import ControllerConfig
-from .exceptions import ConfigError
+from .exceptions import ConfigError, InputError
 from .execution import ExecutionModel
 from .geometry import Polytope, Shape
 
@@ -170,24 +171,7 @@ class SafetyFilter(gym.ActionWrapper):
         _check_protocol(u)
         robot = u.robot if robot is None else robot
         config = config_for_env(env) if config is None else config
-        if not isinstance(config, ControllerConfig):
-            raise ConfigError(f"config must be a sos_safety.ControllerConfig, got {type(config).__name__}")
-        if config.dt < u.control_dt * (1.0 - 1e-9):
-            raise ConfigError(
-                f"config.dt = {config.dt} s is shorter than the env's control_dt = {u.control_dt} s: "
-                "the certificate would not cover the whole time the command is held"
-            )
-        if not config.certify_sweep and abs(config.dt - u.control_dt) > 1e-9 * u.control_dt:
-            raise ConfigError(
-                f"config.dt = {config.dt} s differs from the env's control_dt = {u.control_dt} s and only the end "
-                "pose is certified (certify_sweep=False): the pose reached after control_dt would not be"
-            )
-        high = np.asarray(self.action_space.high, dtype=float)
-        if config.v_max > min(high[0], high[1]) * (1 + 1e-9) or config.omega_max > high[2] * (1 + 1e-9):
-            raise ConfigError(
-                f"config limits (v_max={config.v_max}, omega_max={config.omega_max}) exceed the action bounds {high}: "
-                "the env would clip certified commands"
-            )
+        _check_config(config, u, np.asarray(self.action_space.high, dtype=float))
         self.certifier = ActionCertifier(
             robot, config, pass_through=pass_through, low=self.action_space.low, high=self.action_space.high
         )
@@ -256,3 +240,235 @@ class SafetyFilter(gym.ActionWrapper):
         )
         self._take_region(info)
         return obs, reward, terminated, truncated, info
+
+
+# ----------------------------------------------------------------------------------------------
+# Vector environments
+# ----------------------------------------------------------------------------------------------
+class _SubEnvSpec:
+    """The :class:`SafetyFilterEnv` attributes of a vector env's sub-environments, read through
+    ``VectorEnv.get_attr`` (so that :func:`config_for_env` and :func:`execution_model_for_env`
+    work on it): ``robot`` and the optional ``command_horizon``, ``command_margin`` and ``faults``
+    of the first sub-environment, ``control_dt`` (all sub-environments must agree), and
+    ``single_action_space`` as the action space."""
+
+    def __init__(self, venv: VectorEnv):
+        self.action_space = venv.single_action_space
+        try:
+            dts = venv.get_attr("control_dt")
+            self.robot = venv.get_attr("robot")[0]
+        except Exception as exc:  # AttributeError in-process, a re-raised one from worker processes
+            raise ConfigError(
+                "VectorSafetyFilter needs sub-environments implementing sos_safety.wrappers.SafetyFilterEnv "
+                f"(robot and control_dt, read with get_attr): {exc}"
+            ) from exc
+        if any(dt != dts[0] for dt in dts):
+            raise ConfigError(f"VectorSafetyFilter needs one control_dt for all sub-environments, got {dts}")
+        self.control_dt = dts[0]
+        for name in ("command_horizon", "command_margin", "faults"):
+            try:
+                setattr(self, name, venv.get_attr(name)[0])
+            except Exception:  # optional attributes
+                pass
+
+    @property
+    def unwrapped(self) -> _SubEnvSpec:
+        return self
+
+
+def _check_config(config: ControllerConfig, u, high: np.ndarray) -> None:
+    """The checks of :class:`SafetyFilter` on a config against the env it filters."""
+    if not isinstance(config, ControllerConfig):
+        raise ConfigError(f"config must be a sos_safety.ControllerConfig, got {type(config).__name__}")
+    if config.dt < u.control_dt * (1.0 - 1e-9):
+        raise ConfigError(
+            f"config.dt = {config.dt} s is shorter than the env's control_dt = {u.control_dt} s: "
+            "the certificate would not cover the whole time the command is held"
+        )
+    if not config.certify_sweep and abs(config.dt - u.control_dt) > 1e-9 * u.control_dt:
+        raise ConfigError(
+            f"config.dt = {config.dt} s differs from the env's control_dt = {u.control_dt} s and only the end "
+            "pose is certified (certify_sweep=False): the pose reached after control_dt would not be"
+        )
+    if config.v_max > min(high[0], high[1]) * (1 + 1e-9) or config.omega_max > high[2] * (1 + 1e-9):
+        raise ConfigError(
+            f"config limits (v_max={config.v_max}, omega_max={config.omega_max}) exceed the action bounds {high}: "
+            "the env would clip certified commands"
+        )
+
+
+class VectorSafetyFilter(VectorWrapper):
+    """:class:`SafetyFilter` for a Gymnasium 1.x vector env: the ``(N, 3)`` batch of proposed
+    twists is projected into the certified safe sets of the ``N`` current free regions in one
+    batched call (:meth:`sos_safety.ActionCertifier.certify_batch`: every proposal whose own
+    motion is certified passes unchanged after the independent geometric check, the others get
+    the SOS program's command from one vectorized solve), with the semantics of
+    :class:`SafetyFilter` per sub-environment.
+
+    The sub-environments must implement :class:`SafetyFilterEnv`: ``robot`` and ``control_dt``
+    (and the optional ``command_horizon``, ``command_margin``, ``faults``) are read with
+    ``env.get_attr`` from the first sub-environment (``control_dt`` must be the same for all;
+    pass ``robot`` to override the shape), the action bounds from ``env.single_action_space``.
+    The free regions come from the vector infos: ``infos["free_region"]``, a length-``N``
+    object array of :class:`Polytope` in the body frames, as ``SyncVectorEnv`` and
+    ``AsyncVectorEnv`` batch the sub-environments' ``info["free_region"]``.
+
+    Autoreset: ``"next_step"`` (Gymnasium's default) and ``"disabled"`` are supported. In the
+    step after a sub-environment's episode ended, the vector env ignores its action and resets
+    it: the filter sends it the zero twist, adds no filter keys for it (as a reset adds none),
+    zeroes its counts and takes its new episode's region from those infos.
+
+    ``infos`` gains the keys of :class:`SafetyFilter` (``filter_active``, ``filter_correction``,
+    ``certified``, ``solve_time``, ``filter_status``, ``proposed_action``, ``filtered_action``,
+    ``filter_interventions``, ``filter_failures``, ``filter_uncertified``), batched the way the
+    vector env batches info (an array per key and a ``"_key"`` mask), so that they equal those of
+    ``N`` :class:`SafetyFilter` envs in a ``SyncVectorEnv``; ``solve_time`` is the batch's wall
+    time divided by the number of filtered proposals. :attr:`last_results` holds the step's
+    :class:`~sos_safety.action_filter.FilterResult` per sub-environment (``None`` where reset).
+
+    Raises:
+        ConfigError: a sub-environment does not implement the protocol, the action space is not
+            a symmetric finite ``Box(3)``, the infos lack ``free_region``, the autoreset mode is
+            ``"same_step"``, or the config does not match the env.
+        InputError: the actions are not ``(N, 3)`` finite numbers.
+    """
+
+    def __init__(
+        self,
+        env: VectorEnv,
+        robot: Shape | None = None,
+        config: ControllerConfig | None = None,
+        *,
+        pass_through: bool = True,
+    ):
+        super().__init__(env)
+        mode = env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        mode = AutoresetMode(mode) if not isinstance(mode, AutoresetMode) else mode
+        if mode == AutoresetMode.SAME_STEP:
+            raise ConfigError(
+                'VectorSafetyFilter supports autoreset_mode "next_step" and "disabled", not "same_step" '
+                "(its infos mix the ended and the new episode)"
+            )
+        self.autoreset_mode = mode
+        spec = _SubEnvSpec(env)
+        _check_protocol(spec)
+        robot = spec.robot if robot is None else robot
+        config = config_for_env(spec) if config is None else config
+        space = env.single_action_space
+        _check_config(config, spec, np.asarray(space.high, dtype=float))
+        self.certifier = ActionCertifier(robot, config, pass_through=pass_through, low=space.low, high=space.high)
+        self.execution = execution_model_for_env(spec)
+        n = env.num_envs
+        self._regions: list[Polytope] | None = None
+        self._in_flight: list[tuple] = [()] * n
+        self._resetting = np.zeros(n, dtype=bool)
+        self.last_results: list[FilterResult | None] = [None] * n
+        self._counts = {key: np.zeros(n, dtype=int) for key in _COUNT_KEYS}
+
+    @property
+    def config(self) -> ControllerConfig:
+        return self.certifier.config
+
+    def _take_regions(self, infos: dict, fresh: np.ndarray) -> None:
+        """The latest region of every sub-environment; ``fresh`` marks those whose infos must carry
+        one (all of them: each step or reset returns ``free_region``)."""
+        n = self.num_envs
+        regions = infos.get("free_region") if isinstance(infos, dict) else None
+        mask = infos.get("_free_region", np.ones(n, dtype=bool)) if isinstance(infos, dict) else None
+        bad = []
+        new = list(self._regions) if self._regions is not None else [None] * n
+        in_flight = infos.get("commands_in_flight") if isinstance(infos, dict) else None
+        in_flight_mask = infos.get("_commands_in_flight") if isinstance(infos, dict) else None
+        for k in range(n):
+            if not fresh[k]:
+                continue
+            region = regions[k] if regions is not None and len(regions) == n and mask[k] else None
+            if not isinstance(region, Polytope):
+                bad.append(k)
+                continue
+            new[k] = region
+            has = in_flight is not None and (in_flight_mask is None or in_flight_mask[k])
+            self._in_flight[k] = tuple(in_flight[k]) if has else ()
+        if bad:
+            raise ConfigError(
+                "VectorSafetyFilter needs infos['free_region'] (a sos_safety.Polytope per sub-environment, in its "
+                f"body frame) from reset() and step(); sub-environments {bad} returned none"
+            )
+        self._regions = new
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        n = self.num_envs
+        mask = options.get("reset_mask") if isinstance(options, dict) else None
+        fresh = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self._take_regions(infos, fresh)
+        for counts in self._counts.values():
+            counts[fresh] = 0
+        self._resetting[fresh] = False
+        for k in np.flatnonzero(fresh):
+            self.last_results[k] = None
+        return obs, infos
+
+    def actions(self, actions) -> np.ndarray:
+        """The certified twists ``(N, 3)`` for ``actions`` in the current free regions (float64, as
+        certified); sub-environments that this step resets get the zero twist."""
+        if self._regions is None:
+            raise gym.error.ResetNeeded("call reset() before step(): the filter needs the first free regions")
+        n = self.num_envs
+        try:
+            a = np.array(actions, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"actions must be numeric with shape ({n}, 3), got {actions!r}") from exc
+        if a.shape != (n, 3):
+            raise InputError(f"actions must have shape ({n}, 3), (v_x, v_y, omega_z) per sub-env, got {a.shape}")
+        live = np.flatnonzero(~self._resetting)
+        regions = [self._regions[k] for k in live]
+        if not self.execution.trivial:
+            # Per sub-environment, as SafetyFilter.action: from where the robot will be when the
+            # command takes effect, against every motion the twist error allows.
+            regions = [
+                self.execution.certification_frame(r, self._in_flight[k])[0] for r, k in zip(regions, live, strict=True)
+            ]
+        results = self.certifier.certify_batch(regions, a[live]) if len(live) else []
+        safe = np.zeros((n, 3))
+        self.last_results = [None] * n
+        for k, result in zip(live.tolist(), results, strict=True):
+            safe[k] = result.action
+            self.last_results[k] = result
+        return safe
+
+    def step(self, actions):
+        resetting = self._resetting.copy()
+        safe = self.actions(actions)
+        obs, rewards, terminations, truncations, infos = self.env.step(safe)
+        infos = dict(infos)
+        for k in range(self.num_envs):
+            result = self.last_results[k]
+            if resetting[k] or result is None:
+                for counts in self._counts.values():
+                    counts[k] = 0
+                continue
+            self._counts["filter_interventions"][k] += int(result.active)
+            self._counts["filter_failures"][k] += int(result.failed)
+            self._counts["filter_uncertified"][k] += int(not result.certified)
+            infos = self._add_info(
+                infos,
+                {
+                    "filter_active": result.active,
+                    "filter_correction": result.correction,
+                    "certified": result.certified,
+                    "solve_time": result.solve_time,
+                    "filter_status": result.status,
+                    "proposed_action": result.proposed,
+                    "filtered_action": result.action,
+                    **{key: int(counts[k]) for key, counts in self._counts.items()},
+                },
+                k,
+            )
+        self._take_regions(infos, np.ones(self.num_envs, dtype=bool))
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._resetting = np.logical_or(terminations, truncations)
+        return obs, rewards, terminations, truncations, infos
+
+
+_COUNT_KEYS = ("filter_interventions", "filter_failures", "filter_uncertified")
