@@ -135,6 +135,61 @@ SPEEDUP_GOAL_DEFAULT = 150.0
 TAIL_GOAL = 3.0
 
 
+#: Acceptance goal of the batched solve: per-scenario time at most this fraction of a single solve.
+BATCH_GOAL = 0.1
+
+
+def run_batch(n: int, seed: int, size: int, repeats: int = 15) -> list[dict]:
+    """Per-scenario time of ``solve_batch`` on ``size`` scenarios beside ``size`` single solves of
+    the same scenarios, alternating (batch, singles, batch, ...) ``repeats`` times per group of
+    ``size`` scenarios."""
+    rows = []
+    config = ControllerConfig()
+    for name, robot in named_shapes().items():
+        cases = scenarios(robot, max(n, size), seed + 1)
+        ctrl = SafeTwistController(robot, config)
+        t_batch, t_single, worst = [], [], 0.0
+        groups = [cases[i : i + size] for i in range(0, len(cases) - size + 1, size)]
+        for group in groups:
+            refs = [c.reference for c in group]
+            regions = [c.region for c in group]
+            ctrl.solve_batch(refs, regions)  # warm (not timed)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                batch = ctrl.solve_batch(refs, regions)
+                t_batch.append((time.perf_counter() - t0) / size)
+                t0 = time.perf_counter()
+                singles = [ctrl.solve(r, g) for r, g in zip(refs, regions, strict=True)]
+                t_single.append((time.perf_counter() - t0) / size)
+            for a, b in zip(batch, singles, strict=True):
+                same = a.status == b.status and a.certified == b.certified
+                worst = max(worst, float(np.abs(a.twist - b.twist).max()), abs(a.cost - b.cost)) if same else np.inf
+        b_us, s_us = 1e6 * float(np.median(t_batch)), 1e6 * float(np.median(t_single))
+        rows.append({"shape": name, "batch_us": b_us, "single_us": s_us, "ratio": b_us / s_us, "worst": worst})
+    return rows
+
+
+def batch_markdown(rows: list[dict], size: int) -> list[str]:
+    out = [
+        "",
+        f"## Batched solve (`solve_batch`, N = {size}) beside single solves, one run",
+        "",
+        "Per-scenario wall time, median over alternating repeats (a batch of N, then the same N one by "
+        "one); `max difference` is the largest |twist| or |cost| difference between the two (statuses must "
+        "match, else inf).",
+        "",
+        "| robot | batch us / scenario | single us / scenario | batch / single | goal | max difference |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        met = "met" if r["ratio"] <= BATCH_GOAL and r["worst"] <= 1e-9 else "NOT met"
+        out.append(
+            f"| {r['shape']} | {r['batch_us']:.1f} | {r['single_us']:.1f} | {r['ratio']:.3f} "
+            f"| <= {BATCH_GOAL:g}: {met} | {r['worst']:.2g} |"
+        )
+    return out
+
+
 def markdown(rows: list[dict], machine_line: str, n: int, block: int = 5) -> str:
     out = [
         "# Solver benchmark",
@@ -195,14 +250,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenarios", type=int, default=200, help="scenarios per shape (>= 1)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--block", type=int, default=5, help="scenarios per alternating block (>= 1)")
+    parser.add_argument("--batch", type=int, default=0, help="also time solve_batch of this size (0: skip)")
+    parser.add_argument("--only-batch", action="store_true", help="skip Table I (with --batch)")
     parser.add_argument("--output", type=Path, default=Path("results/bench_solver.md"))
     args = parser.parse_args(argv)
+    if args.batch < 0:
+        parser.error("--batch must be >= 0")
     if args.scenarios < 1:
         parser.error("--scenarios must be at least 1")
     if args.block < 1:
         parser.error("--block must be at least 1")
-    rows, machine_line = run(args.scenarios, args.seed, args.block)
-    text = markdown(rows, machine_line, args.scenarios, args.block)
+    if args.only_batch and not args.batch:
+        parser.error("--only-batch needs --batch N")
+    if args.only_batch:
+        text = "\n".join(["# Solver benchmark", "", f"Machine: {machine()}."])
+    else:
+        rows, machine_line = run(args.scenarios, args.seed, args.block)
+        text = markdown(rows, machine_line, args.scenarios, args.block)
+    if args.batch:
+        text += "\n".join(batch_markdown(run_batch(args.scenarios, args.seed, args.batch), args.batch)) + "\n"
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(text)
     print(text)

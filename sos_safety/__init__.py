@@ -31,6 +31,7 @@ __all__ = [
     "se3_exp",
     "FilterResult",
     "SafetyFilter",
+    "VectorSafetyFilter",
     "certify_action",
     "certify_twist",
     "Certificate",
@@ -63,4 +64,8 @@ def __getattr__(name: str):
         from .wrappers import SafetyFilter
 
         return SafetyFilter
+    if name == "VectorSafetyFilter":
+        from .wrappers import VectorSafetyFilter
+
+        return VectorSafetyFilter
     raise AttributeError(f"module 'sos_safety' has no attribute {name!r}")

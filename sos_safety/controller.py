@@ -58,7 +58,14 @@ import numpy as np
 
 from .branches import FEASIBILITY_SHRINK, ScrewBranches
 from .certificates import support_evaluator
-from .certify import Certificate, certify, certify_screw_motions, planar_method, planar_slacks
+from .certify import (
+    Certificate,
+    certify,
+    certify_screw_motion,
+    certify_screw_motions,
+    planar_method,
+    planar_slacks,
+)
 from .exceptions import ConfigError, GeometryError, InputError
 from .geometry import Polytope, Pose2D, Shape
 from .geometry3d import Pose3D
@@ -364,7 +371,8 @@ class SafeTwistController:
             return self._zero(reference, start, "stopped", t0, {"error": "solver raised"})
         if status == "stopped":
             return self._zero(reference, start, "stopped", t0, extras)
-        cert = self._check_commands(region.A[None], region.b[None], np.array([w]), np.asarray(v)[None])[0]
+        # One command: the scalar check (a few numpy calls) beats the batched one's fixed cost.
+        cert = certify_screw_motion(self.robot, region, w, v, self.config.theta, self._substeps)
         if not cert.contained:
             logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
             extras["rejected_margin"] = cert.margin
@@ -481,20 +489,27 @@ class SafeTwistController:
 
     def _solve_batch_planar(self, refs: list[Pose2D], regions: list[Polytope], t0: float) -> list[Solution]:
         A, b = self._stack_regions(regions)
-        return self._solve_batch_from(refs, A, b, self._start_certificates(A, b), t0)
+        n_faces = np.array([region.n_faces for region in regions])
+        return self._solve_batch_from(refs, A, b, self._start_certificates(A, b), t0, n_faces)
 
     def _solve_batch_from(
-        self, refs: list[Pose2D], A: np.ndarray, b: np.ndarray, starts: list[Certificate], t0: float
+        self,
+        refs: list[Pose2D],
+        A: np.ndarray,
+        b: np.ndarray,
+        starts: list[Certificate],
+        t0: float,
+        n_faces: np.ndarray,
     ) -> list[Solution]:
-        """The batched planar solve after validation, given the stacked regions and the start
-        certificates (the batched safety filter has them already)."""
+        """The batched planar solve after validation, given the stacked regions (``n_faces`` each),
+        and the start certificates (the batched safety filter has them already)."""
         N = len(refs)
         start_margin = np.array([c.margin for c in starts])
         p_r = np.array([r.translation for r in refs])
         vec_R_r = np.array([r.rotation.reshape(-1, order="F") for r in refs])
         error = False
         try:
-            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
+            v, costs = self.branches.solve_grouped(A, b, p_r, vec_R_r, n_faces)
         except Exception:  # never let a solver failure escape into the control loop
             logger.exception("batched solver raised; stopping")
             error = True

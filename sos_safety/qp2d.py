@@ -195,9 +195,12 @@ def solve_qp2_batch(
         C *= np.minimum(1.0, r / norms)[..., None]
         feasible = norms <= r * (1.0 + 1e-9)
         if G.shape[1]:
-            feasible &= (C @ G.transpose(0, 2, 1) <= h[:, None, :] + feas_tol).all(axis=2)
-        HC = C @ H  # H symmetric: rows (H c)^T
-        f = ((HC + 2.0 * g[:, None, :]) * C).sum(axis=2)
+            # (B, m, K): reducing over the faces, a leading axis, runs along contiguous candidates
+            feasible &= (G @ C.transpose(0, 2, 1) <= (h + feas_tol)[:, :, None]).all(axis=1)
+        F = C @ H  # H symmetric: rows (H c)^T
+        F += 2.0 * g[:, None, :]
+        F *= C
+        f = F[..., 0] + F[..., 1]  # c^T H c + 2 g^T c
     f = np.where(feasible, f, np.inf)
     k = np.argmin(f, axis=1)
     rows = np.arange(C.shape[0])
