@@ -221,8 +221,7 @@ class ActionCertifier:
         if rest:
             refs = [se2_exp(props[k], cfg.dt) for k in rest]
             if ctrl.method == "branch":
-                n_faces = np.array([regions[k].n_faces for k in rest])
-                sols = ctrl._solve_batch_from(refs, A[rest], b[rest], [starts[k] for k in rest], t0, n_faces)
+                sols = ctrl._solve_batch_from(refs, A[rest], b[rest], [starts[k] for k in rest], t0)
             else:  # the moment relaxation is not vectorized
                 sols = [ctrl._solve_from(r, regions[k], starts[k], t0) for r, k in zip(refs, rest, strict=True)]
             for k, sol in zip(rest, sols, strict=True):

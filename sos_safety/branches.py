@@ -158,23 +158,6 @@ class ScrewBranches:
             BranchResult(w, v[0, k] if finite[k] else None, float(cost[0, k])) for k, w in enumerate(SCREW_W_VALUES)
         ]
 
-    def solve_grouped(
-        self, A: np.ndarray, b: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray, n_faces: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`solve_arrays` for regions of different face counts ``n_faces (N,)``, in a few
-        groups of similar counts (:func:`face_groups`): the 2-D QP's work grows with ``m^3``
-        (``m^2 / 2`` line intersections, each checked against ``m`` faces), so padding every region
-        to the largest count would cost several times the work of the regions themselves.
-        Each group is padded to its own largest count (``A``, ``b`` are padded by repeating a
-        region's last face, so their first ``m_g`` rows are the region padded to ``m_g``); the
-        results are those of :meth:`solve_arrays` on the whole batch."""
-        N = b.shape[0]
-        v = np.empty((N, 3, 2))
-        cost = np.empty((N, 3))
-        for idx, m in face_groups(n_faces):
-            v[idx], cost[idx] = self.solve_arrays(A[idx, :m], b[idx, :m], p_r[idx], vec_R_r[idx])
-        return v, cost
-
     def solve_arrays(
         self, A: np.ndarray, b: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -229,41 +212,3 @@ class ScrewBranches:
         if neg.any():
             lo = max(lo, float((h[neg] / a[neg]).max()))
         return hi if hi >= lo else None
-
-
-#: Cost model of :func:`face_groups`, in units of one candidate-face product: a vectorized pass
-#: costs about as much as 30000 products (a few hundred numpy calls) on top of its work.
-_GROUP_OVERHEAD = 30_000.0
-
-
-def _qp_work(m: int) -> float:
-    """Candidate-face products of one branch program with ``m`` rows."""
-    return (1 + 3 * m + m * (m - 1) / 2 + 8) * m
-
-
-def face_groups(n_faces: np.ndarray, max_groups: int = 4) -> list[tuple[np.ndarray, int]]:
-    """Split scenarios into at most ``max_groups`` groups of consecutive face counts that minimise
-    ``sum_g (overhead + n_g * work(m_g))`` (dynamic programming over the distinct counts); returns
-    ``(indices, m_g)`` per group, ``m_g`` the group's largest count."""
-    counts = np.asarray(n_faces, dtype=int)
-    values, inverse, sizes = np.unique(counts, return_inverse=True, return_counts=True)
-    k = len(values)
-    csum = np.concatenate([[0], np.cumsum(sizes)])
-    # best[g][j]: cheapest split of the first j distinct counts into g groups
-    INF = float("inf")
-    best = [[INF] * (k + 1) for _ in range(max_groups + 1)]
-    cut = [[0] * (k + 1) for _ in range(max_groups + 1)]
-    best[0][0] = 0.0
-    for g in range(1, max_groups + 1):
-        for j in range(1, k + 1):
-            for i in range(j):
-                c = best[g - 1][i] + _GROUP_OVERHEAD + (csum[j] - csum[i]) * _qp_work(int(values[j - 1]))
-                if c < best[g][j]:
-                    best[g][j], cut[g][j] = c, i
-    g = min(range(1, max_groups + 1), key=lambda x: best[x][k])
-    bounds, j = [], k
-    while g > 0:
-        i = cut[g][j]
-        bounds.append((i, j))
-        j, g = i, g - 1
-    return [(np.flatnonzero((inverse >= i) & (inverse < j)), int(values[j - 1])) for i, j in reversed(bounds)]

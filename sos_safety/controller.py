@@ -489,8 +489,7 @@ class SafeTwistController:
 
     def _solve_batch_planar(self, refs: list[Pose2D], regions: list[Polytope], t0: float) -> list[Solution]:
         A, b = self._stack_regions(regions)
-        n_faces = np.array([region.n_faces for region in regions])
-        return self._solve_batch_from(refs, A, b, self._start_certificates(A, b), t0, n_faces)
+        return self._solve_batch_from(refs, A, b, self._start_certificates(A, b), t0)
 
     def _solve_batch_from(
         self,
@@ -499,17 +498,16 @@ class SafeTwistController:
         b: np.ndarray,
         starts: list[Certificate],
         t0: float,
-        n_faces: np.ndarray,
     ) -> list[Solution]:
-        """The batched planar solve after validation, given the stacked regions (``n_faces`` each),
-        and the start certificates (the batched safety filter has them already)."""
+        """The batched planar solve after validation, given the stacked regions and the start
+        certificates (the batched safety filter has them already)."""
         N = len(refs)
         start_margin = np.array([c.margin for c in starts])
         p_r = np.array([r.translation for r in refs])
         vec_R_r = np.array([r.rotation.reshape(-1, order="F") for r in refs])
         error = False
         try:
-            v, costs = self.branches.solve_grouped(A, b, p_r, vec_R_r, n_faces)
+            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
         except Exception:  # never let a solver failure escape into the control loop
             logger.exception("batched solver raised; stopping")
             error = True
