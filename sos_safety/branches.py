@@ -108,7 +108,6 @@ class ScrewBranches:
         QM = cfg.Q_p @ M
         self._H = M.transpose(0, 2, 1) @ QM  # (3, 2, 2), constant per branch
         self._H_pinv = pinv2(self._H)
-        self._H_rep: dict[int, np.ndarray] = {}  # H stacked N times, per batch size
         self._QM = QM
         self._vec_R_end = np.array([self.R_end[w].reshape(-1, order="F") for w in SCREW_W_VALUES])  # (3, 4)
         self._w = np.array(SCREW_W_VALUES)
@@ -190,9 +189,7 @@ class ScrewBranches:
         e_R = self._vec_R_end - vec_R_r[:, None, :]  # (N, 3, 4)
         Q_p, Q_R = self.config.Q_p, self.config.Q_R
         c = ((p_r @ Q_p) * p_r).sum(axis=1)[:, None] + ((e_R @ Q_R) * e_R).sum(axis=2)
-        H = self._H_rep.get(N)
-        if H is None:
-            H = self._H_rep[N] = np.tile(self._H, (N, 1, 1))
+        H = self._H if N == 1 else np.tile(self._H, (N, 1, 1))
         v, f = solve_qp2_batch(
             H, g.reshape(N * 3, 2), G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK, x0=x0.reshape(N * 3, 2)
         )
