@@ -171,6 +171,34 @@ def candidates(
     return C
 
 
+def _redundant_rows(G: np.ndarray, h: np.ndarray, r: float) -> np.ndarray:
+    """``(B, m)``: rows that no point of the disk can violate, ``h_i > r |G_i|`` (with a 1e-6
+    relative safety). Every candidate on such a line lies outside the disk (none is feasible)
+    and every point of the disk satisfies it, so removing it changes neither the feasible
+    candidates nor their order. Far faces are the rule (the disk is the reach of one control
+    step): on the benchmark scenarios 2.6 of 9.2 rows per problem are kept on average."""
+    return h > r * (1.0 + 1e-6) * np.sqrt(G[..., 0] * G[..., 0] + G[..., 1] * G[..., 1])
+
+
+def _cutting_rows(G: np.ndarray, h: np.ndarray, redundant: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rows that are not redundant, in order; each problem is filled up to the batch's largest
+    count with its own redundant rows (harmless, see :func:`_redundant_rows`)."""
+    m = G.shape[1]
+    keep = m - int(redundant.sum(axis=1).min(initial=m))
+    if keep == m:
+        return G, h
+    order = np.argsort(redundant, axis=1, kind="stable")[:, :keep]  # kept rows first, in order
+    return np.take_along_axis(G, order[..., None], axis=1), np.take_along_axis(h, order, axis=1)
+
+
+#: Batches of at least this many problems drop their redundant rows (:func:`_redundant_rows`) and
+#: are split in two by their count of kept rows when the largest count is more than twice the
+#: 75th percentile (the line intersections grow with its square; one more pass costs a few
+#: hundred numpy calls). Smaller batches (a single solve is 3 problems) are bound by the number
+#: of numpy calls, which both would raise.
+_SPLIT_MIN_BATCH = 48
+
+
 def solve_qp2_batch(
     H: np.ndarray,
     g: np.ndarray,
@@ -187,7 +215,31 @@ def solve_qp2_batch(
     tighten ``h`` by more than that, so accepted points strictly satisfy the original bounds.
     ``x0``: optional unconstrained minimizers ``-pinv(H) g`` (see :func:`candidates`).
     """
+    if G.shape[0] < _SPLIT_MIN_BATCH or not G.shape[1]:
+        # small batches are bound by the number of numpy calls, not by their sizes: one pass
+        return _solve_pass(H, g, G, h, r, feas_tol, x0, None)
     with np.errstate(invalid="ignore", divide="ignore"):
+        redundant = _redundant_rows(G, h, r)
+    kept = G.shape[1] - redundant.sum(axis=1)
+    small = kept <= max(1, int(np.percentile(kept, 75)))
+    if 2 * kept[small].max(initial=0) < kept.max() and small.sum() < G.shape[0]:
+        # Two passes, each padded to its own largest count; every problem's result is the one it
+        # gets alone (rows are only ever padded with its own redundant ones).
+        v = np.empty((G.shape[0], 2))
+        value = np.empty(G.shape[0])
+        for part in (small, ~small):
+            v[part], value[part] = _solve_pass(
+                H[part], g[part], G[part], h[part], r, feas_tol, None if x0 is None else x0[part], redundant[part]
+            )
+        return v, value
+    return _solve_pass(H, g, G, h, r, feas_tol, x0, redundant)
+
+
+def _solve_pass(H, g, G, h, r, feas_tol, x0, redundant) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_qp2_batch` in one vectorized pass, given the redundant rows (or None)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if redundant is not None:
+            G, h = _cutting_rows(G, h, redundant)
         C = candidates(H, g, G, h, r, x0)
         norms = np.hypot(C[..., 0], C[..., 1])
         # points a rounding error outside the disk are pulled onto it (the others are kept:

@@ -391,3 +391,41 @@ def test_vector_filter_checks_its_env_and_actions():
 
     with pytest.raises(ConfigError, match="robot and control_dt"):
         VectorSafetyFilter(gym.vector.SyncVectorEnv([NoRobot, NoRobot]))
+
+
+# ----------------------------------------------------------------------------------------------
+# Large batches of the 2-D QP (redundant rows dropped, two passes)
+# ----------------------------------------------------------------------------------------------
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(48, 120), st.integers(0, 16))
+def test_large_qp_batches_equal_one_problem_at_a_time(seed, B, m):
+    """Batches of at least qp2d._SPLIT_MIN_BATCH problems drop the rows no point of the disk can
+    violate and may be split by their kept-row counts; each result must be the one the problem
+    gets alone (solve_qp2, one pass with all rows, itself checked against cvxpy in
+    test_qp2d.py). Most rows are far (redundant), some problems have many cutting rows, some
+    are infeasible (a row that the whole disk violates)."""
+    from sos_safety.qp2d import _SPLIT_MIN_BATCH, solve_qp2, solve_qp2_batch
+
+    assert B >= _SPLIT_MIN_BATCH
+    rng = np.random.default_rng(seed)
+    L = rng.normal(size=(B, 2, 2))
+    H = L @ L.transpose(0, 2, 1)
+    H[rng.random(B) < 0.2] *= np.array([[1.0, 0.0], [0.0, 0.0]])  # some rank-one H
+    g = rng.normal(size=(B, 2))
+    G = rng.normal(size=(B, m, 2))
+    r = 0.5
+    dist = rng.exponential(2.0, (B, m)) + 0.01  # row distances from the origin, mostly > r
+    dist[rng.random(B) < 0.2] *= 0.05  # problems with many cutting rows
+    h = dist * np.linalg.norm(G, axis=2)
+    if m:
+        bad = rng.random(B) < 0.05  # some infeasible: a row that every point of the disk violates
+        h[bad, 0] = -2.0 * r * np.linalg.norm(G[bad, 0], axis=1)
+    v, f = solve_qp2_batch(H, g, G, h, r, 4e-10)
+    for k in range(B):
+        vk, fk = solve_qp2(H[k], g[k], G[k], h[k], r, 4e-10)
+        if vk is None:
+            assert np.isinf(f[k]) and np.all(np.isnan(v[k]))
+        else:
+            # the same candidate by the same formulas: equal up to the order of sums
+            assert abs(f[k] - fk) <= EQ * max(1.0, abs(fk))
+            np.testing.assert_allclose(v[k], vk, rtol=0, atol=EQ)
