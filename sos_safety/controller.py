@@ -421,10 +421,11 @@ class SafeTwistController:
 
         ``references``: a sequence of :class:`Pose2D` (or ``(x, y, yaw)``) or an ``(N, 3)`` array;
         ``regions``: a sequence of ``N`` planar :class:`Polytope`, of any face counts. Planar
-        robots with the ``"branch"`` method are solved in one vectorized pass: the regions are
-        padded to the largest face count by repeating their last face, the ``3 N`` branch
+        robots with the ``"branch"`` method are solved vectorized across scenarios: the regions
+        are padded to the largest face count by repeating their last face, the ``3 N`` branch
         programs go to one :func:`sos_safety.qp2d.solve_qp2_batch` call, and the start
-        certificates and the independent check of every returned command are batched too. Each
+        certificates and the independent check of every returned command
+        (:func:`sos_safety.certify.certify_screw_motions`) are batched too. Each
         returned :class:`Solution` equals :meth:`solve` on the same input (twist, cost, status,
         certified, margin, extras), except ``solve_time``, which is the batch's wall time
         divided by ``N``. 3D robots and the ``"moment"`` method are not vectorized: they loop

@@ -397,9 +397,10 @@ class VectorSafetyFilter(VectorWrapper):
         self._regions = new
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
-        obs, infos = self.env.reset(seed=seed, options=options)
         n = self.num_envs
+        # read before the call: SyncVectorEnv pops "reset_mask" from the options it is given
         mask = options.get("reset_mask") if isinstance(options, dict) else None
+        obs, infos = self.env.reset(seed=seed, options=options)
         fresh = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self._take_regions(infos, fresh)
         for counts in self._counts.values():

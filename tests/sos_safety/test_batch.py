@@ -429,3 +429,22 @@ def test_large_qp_batches_equal_one_problem_at_a_time(seed, B, m):
             # the same candidate by the same formulas: equal up to the order of sums
             assert abs(f[k] - fk) <= EQ * max(1.0, abs(fk))
             np.testing.assert_allclose(v[k], vk, rtol=0, atol=EQ)
+
+
+def test_vector_filter_with_disabled_autoreset_resets_only_the_masked_envs():
+    """autoreset_mode "disabled": the user resets chosen sub-environments with a reset_mask; only
+    their counts restart and only their regions are taken from the reset's infos."""
+    venv = gym.vector.SyncVectorEnv([RoomEnv, RoomEnv], autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    env = VectorSafetyFilter(venv)
+    env.reset(seed=0)
+    push = np.array([[0.5, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    for _ in range(25):  # into the wall at x = 1: the filter acts on both
+        *_, info = env.step(push)
+    before = info["filter_interventions"].copy()
+    assert np.all(before > 0)
+    _, reset_info = env.reset(options={"reset_mask": np.array([True, False])})
+    assert reset_info["_free_region"].tolist() == [True, False]
+    *_, info = env.step(push)
+    # env 0 restarted at the room's centre (its proposal passes); env 1 still at the wall
+    assert info["filter_status"][0] == "passed" and info["filter_interventions"][0] == 0
+    assert info["filter_status"][1] != "passed" and info["filter_interventions"][1] == before[1] + 1
