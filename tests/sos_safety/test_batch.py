@@ -114,7 +114,7 @@ def assert_same_solution(a, b):
     st.integers(0, 2**32 - 1),
     st.sampled_from(SHAPES),
     st.sampled_from(sorted(CONFIGS)),
-    st.integers(1, 12),
+    st.integers(1, 40),  # from 16 scenarios on, the 2-D QP batch drops far faces and may split
 )
 def test_solve_batch_equals_single_solves(seed, name, config, n):
     ctrl = controller(name, config)
