@@ -53,13 +53,16 @@ from .screw_ideal import N_VARS, ScrewIdeal
 @dataclass
 class SpatialMomentSolution:
     status: str  # Clarabel status
-    bound: float  # optimal value: a lower bound on the certified problem's J
+    bound: float  # a lower bound on the certified problem's J (see SpatialMomentProgram.dual_bound)
     omega: np.ndarray  # L_y(omega_hat)
     p: np.ndarray  # L_y(p), the mean translation
     second: np.ndarray  # L_y(omega_hat omega_hat^T), 3x3
     rank: int  # numerical rank of M_B[y*]
     solver_time: float
     iterations: int
+    #: ``True`` when ``bound`` is the dual bound that holds whatever the solver's accuracy;
+    #: ``False`` (general shapes, with Gram variables): the smaller of Clarabel's two values.
+    rigorous: bool = False
 
 
 def _unit(i: int) -> Exponent:
@@ -206,6 +209,7 @@ class SpatialMomentProgram(TrackingCost):
                 for par, vec in ent:
                     self._emit(bld, r0 + k, vec, par, -scale)
         self.program: CompiledProgram = bld.compile(n_par)
+        self._prepare_dual_bound(qm is None, theta * v_limit)
 
         def dense(d: dict[int, float]) -> np.ndarray:
             out = np.zeros(ny)
@@ -241,12 +245,86 @@ class SpatialMomentProgram(TrackingCost):
             "RR": [[ri * rj for rj in vecR] for ri in vecR],
         }
 
+    def _prepare_dual_bound(self, moments_only: bool, p_max: float) -> None:
+        """Data of :meth:`dual_bound`: the cone layout and ``X_k >= |x_k|`` on ``G``.
+
+        The variables are the moments of the standard monomials ``omega^a p^b``; at a point of
+        the variety ``|omega_j| <= 1`` and ``|p_j| <= |p| = |M v_hat| <= theta v_limit`` (the
+        singular values of ``M`` are ``theta`` and ``2 sin(theta / 2) <= theta``), so
+        ``|omega^a p^b| <= (theta v_limit)^|b|``. Gram variables (general shapes) have no such
+        bound, so those programs keep the solver's values."""
+        self._rigorous = moments_only and self.program.n_vars == self.n_y
+        x_max = np.ones(self.n_y)
+        for e, k in self._index.items():
+            x_max[k] = p_max ** sum(e[3:6])
+        self._x_max = x_max
+        self._entry_cols = np.repeat(np.arange(self.program.n_vars), np.diff(self.program.indptr))
+        self._dual_cones: list[tuple[int, int]] = []  # (start, dim) of the rows where z must be >= 0
+        psd: dict[int, list[int]] = {}
+        row = 0
+        for cone in self.program.cones:
+            name, dim = type(cone).__name__, int(cone.dim)
+            if name.startswith("PSD") or name.startswith("PyPSD"):
+                psd.setdefault(dim, []).append(row)
+                row += dim * (dim + 1) // 2
+            elif name.startswith("Nonnegative"):
+                self._dual_cones.append((row, dim))
+                row += dim
+            elif name.startswith("Zero"):
+                row += dim  # the dual of {0} is free
+            else:  # pragma: no cover - the builder emits only these three
+                raise TypeError(f"unexpected cone {name}")
+        # PSD blocks of one side, gathered for one batched eigendecomposition: z[rows] -> smat.
+        self._psd = []
+        for side, starts in psd.items():
+            pairs = svec_pairs(side)
+            tri = np.array(starts)[:, None] + np.arange(len(pairs))[None, :]
+            r_idx = np.array([r for r, _ in pairs])
+            c_idx = np.array([c for _, c in pairs])
+            scale = np.array([svec_scale(r, c) for r, c in pairs])
+            self._psd.append((side, tri, r_idx, c_idx, scale))
+
+    def dual_bound(self, q: np.ndarray, a_data: np.ndarray, z: np.ndarray) -> float:
+        """A lower bound on ``J`` over ``G`` from any dual vector ``z``, valid whatever the
+        solver's accuracy (``a_data``: the CSC data of ``A`` for this solve's parameters).
+
+        For the program ``min q^T x  s.t.  A x + s = b, s in K`` and a point ``u`` of ``G``, its
+        moment vector ``x(u)`` (the monomials at ``u``) is feasible with ``s(u) in K`` (moment
+        and localizing matrices of a point are PSD) and ``q^T x(u) = J(u)``. For ``z`` projected
+        onto ``K* = K`` (the rows of the zero cone free) and ``r = q + A^T z``,
+        ``J(u) = r^T x(u) + z^T s(u) - b^T z >= -b^T z - sum_k |r_k| X_k``. The last term covers
+        the solver's dual infeasibility; a few ulps per term cover the rounding of these sums."""
+        if not self._rigorous or not np.all(np.isfinite(z)):
+            return math.nan
+        z = z.copy()
+        for start, dim in self._dual_cones:
+            np.maximum(z[start : start + dim], 0.0, out=z[start : start + dim])
+        for side, tri, r_idx, c_idx, scale in self._psd:
+            Z = np.zeros((tri.shape[0], side, side))
+            vals = z[tri] / scale
+            Z[:, r_idx, c_idx] = vals
+            Z[:, c_idx, r_idx] = vals
+            lam, V = np.linalg.eigh(Z)
+            Zp = (V * np.maximum(lam, 0.0)[:, None, :]) @ V.transpose(0, 2, 1)
+            z[tri] = Zp[:, r_idx, c_idx] * scale
+        rows, cols, n = self.program.indices, self._entry_cols, self.program.n_vars
+        r = q + np.bincount(cols, weights=a_data * z[rows], minlength=n)
+        b = self.program.b0
+        size = abs(b) @ abs(z) + (abs(q) + np.bincount(cols, weights=abs(a_data * z[rows]), minlength=n)) @ self._x_max
+        rounding = 8.0 * np.finfo(float).eps * (len(rows) + len(z)) * size
+        return float(-(b @ z) - abs(r) @ self._x_max - rounding)
+
     def solve(self, reference: Pose3D, region: Polytope) -> SpatialMomentSolution:
         if region.n_faces != self.n_faces:
             raise ValueError(f"program compiled for {self.n_faces} faces, region has {region.n_faces}")
         params = np.concatenate([region.A.reshape(-1), region.b])
-        res = self.program.solve(self.cost_vector(reference), self.program.b0, params)
+        q = self.cost_vector(reference)
+        res = self.program.solve(q, self.program.b0, params)
         y = res.x[: self.n_y]
+        if self._rigorous:
+            bound = self.dual_bound(q, self.program.a_data(params), res.z)
+        else:  # the smaller of the primal and dual values: a lower bound to the solver's accuracy
+            bound = min(res.objective, res.dual_objective) if res.ok else math.nan
 
         def val(d: dict[int, float]) -> float:
             return float(sum(c * y[k] for k, c in d.items()))
@@ -256,12 +334,12 @@ class SpatialMomentProgram(TrackingCost):
         rank = int(np.sum(eig > self.config.rank_tol * max(eig[-1], 1e-300)))
         return SpatialMomentSolution(
             status=res.status,
-            # The smaller of the primal and dual values: a lower bound to the solver's accuracy.
-            bound=min(res.objective, res.dual_objective) if res.ok else math.nan,
+            bound=bound,
             omega=np.array([y[k] if k >= 0 else 0.0 for k in self._omega]),
             p=np.array([y[k] if k >= 0 else 0.0 for k in self._p]),
             second=np.array([[val(d) for d in row] for row in self._second]),
             rank=rank,
             solver_time=res.solver_time,
             iterations=res.iterations,
+            rigorous=self._rigorous,
         )
