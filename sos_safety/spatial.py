@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import clarabel
 import numpy as np
@@ -74,6 +74,11 @@ def _kkt_settings() -> dict:
 
 
 KKT_SETTINGS = _kkt_settings()
+#: The relaxation's Clarabel settings. Iterative refinement of the KKT solves is off: it took
+#: about a third of the solve time, the iteration counts and bounds stay the same (bounds within
+#: 1e-7 on the benchmark scenarios) and the bound no longer relies on the solver's accuracy
+#: (SpatialMomentProgram.dual_bound).
+RELAXATION_SETTINGS = {**KKT_SETTINGS, "iterative_refinement_enable": False}
 
 
 @dataclass
@@ -93,6 +98,11 @@ class SpatialSolver:
         self._programs: dict[int, SpatialMomentProgram] = {}
         #: Drop faces no command can reach from the relaxation (exact; see screen_faces).
         self.screen = True
+        #: Run the unlocalized relaxation first and the localized one only when no candidate
+        #: meets the first bound (see solve); ``False``: the configured relaxation alone.
+        self.staged = True
+        #: Clarabel settings of the relaxations compiled from now on.
+        self.relaxation_settings = dict(RELAXATION_SETTINGS)
         if isinstance(robot, Polyhedron):
             self._polish_points = robot.vertices
         elif isinstance(robot, Ellipsoid):
@@ -101,43 +111,61 @@ class SpatialSolver:
             self._polish_points = robot.boundary(512)
 
     # ------------------------------------------------------------------------------------------
-    def program(self, n_faces: int) -> SpatialMomentProgram:
-        prog = self._programs.get(n_faces)
+    def program(self, n_faces: int, localized: bool | None = None) -> SpatialMomentProgram:
+        """The compiled relaxation for ``n_faces`` faces, with the face certificates localized by
+        ``z = (1, omega_hat)`` or not (``None``: as ``config.localize_branches`` says)."""
+        localized = self.config.localize_branches if localized is None else localized
+        prog = self._programs.get((n_faces, localized))
         if prog is None:
-            prog = self._programs[n_faces] = SpatialMomentProgram(
-                self.robot, self.config, n_faces, self.margin, self.planar
+            cfg = (
+                self.config
+                if localized == self.config.localize_branches
+                else replace(self.config, localize_branches=localized)
             )
-            prog.program.settings_overrides = KKT_SETTINGS
+            prog = self._programs[(n_faces, localized)] = SpatialMomentProgram(
+                self.robot, cfg, n_faces, self.margin, self.planar
+            )
+            prog.program.settings_overrides = self.relaxation_settings
         return prog
 
     def solve(self, reference: Pose3D, region: Polytope, use_relaxation: bool):
         """``(omega_hat, v_hat, status, extras)``; ``status`` ``"stopped"`` when nothing moving
-        is certified."""
+        is certified.
+
+        With ``staged`` (and localized certificates configured) the unlocalized relaxation runs
+        first; only when no candidate meets its bound does the localized one run, and the larger
+        of the two bounds is used (each is a valid lower bound, so their maximum is one)."""
         extras: dict = {}
-        sol = None
-        if use_relaxation:
-            t0 = time.perf_counter()
-            near = self.screen_faces(region)
-            extras["relaxation_faces"] = near.n_faces
-            sol = self.program(near.n_faces).solve(reference, near)
-            extras.update(
-                relaxation_time=time.perf_counter() - t0,
-                relaxation_bound=sol.bound,
-                rank=sol.rank,
-                solver_status=sol.status,
-                solver_time=sol.solver_time,
-                iterations=sol.iterations,
-            )
-        bound = sol.bound if sol is not None and math.isfinite(sol.bound) else math.nan
-
-        def meets_bound(r: AxisResult) -> bool:
-            return r.v_hat is not None and r.cost - bound <= GAP_ABS + GAP_REL * abs(r.cost)
-
+        bound = math.nan
         results: list[AxisResult] = []
-        for r in self._attempts(reference, region, sol, results):
-            results.append(r)
-            if meets_bound(r):  # certified global optimum: nothing else can do better
+        if not use_relaxation:
+            stages: tuple = (None,)
+        elif self.staged and self.config.localize_branches and not self.planar:
+            stages = (False, True)
+        else:
+            stages = (self.config.localize_branches,)
+        near = self.screen_faces(region) if use_relaxation else region
+        if use_relaxation:
+            extras.update(relaxation_faces=near.n_faces, relaxation_time=0.0, solver_time=0.0, iterations=0)
+        for localized in stages:
+            sol = None
+            if localized is not None:
+                t0 = time.perf_counter()
+                sol = self.program(near.n_faces, localized).solve(reference, near)
+                if math.isfinite(sol.bound):  # valid whatever the solver's status (see dual_bound)
+                    bound = sol.bound if math.isnan(bound) else max(bound, sol.bound)
+                extras["relaxation_time"] += time.perf_counter() - t0
+                extras["solver_time"] += sol.solver_time
+                extras["iterations"] += sol.iterations
+                extras.update(
+                    rank=sol.rank,
+                    solver_status=sol.status,
+                    relaxation_stages=1 + (localized is True and len(stages) == 2),
+                )
+            if self._search(reference, region, sol, bound, results):
                 break
+        if use_relaxation:
+            extras["relaxation_bound"] = bound
         feasible = [r for r in results if r.v_hat is not None]
         extras["candidates"] = len(results)
         if not feasible:
@@ -147,14 +175,27 @@ class SpatialSolver:
             status = "optimal"  # the whole (finite) variety is enumerated
         else:
             extras["gap"] = best.cost - bound
-            status = "optimal" if meets_bound(best) else "fallback"
+            status = "optimal" if _meets(best, bound) else "fallback"
         return best.omega, best.v_hat, status, extras
 
-    def _attempts(self, reference: Pose3D, region: Polytope, sol, done: list[AxisResult]):
+    def _search(self, reference: Pose3D, region: Polytope, sol, bound: float, results: list[AxisResult]) -> bool:
+        """Append the candidates from ``sol`` to ``results`` until one meets ``bound`` (then
+        ``True``: a certified global optimum, nothing else can do better) or they run out."""
+        if any(_meets(r, bound) for r in results):
+            return True
+        start = len(results)
+        for r in self._attempts(reference, region, sol, results, start):
+            results.append(r)
+            if _meets(r, bound):
+                return True
+        return False
+
+    def _attempts(self, reference: Pose3D, region: Polytope, sol, done: list[AxisResult], start: int = 0):
         """Candidate commands, most promising first: the relaxation's point as it is and polished
         (its axis may sit a hair outside the certified set when faces are tight, so its own
         program can be infeasible), then every candidate axis, then polish from the two best
-        feasible ones. ``done`` holds what has been yielded so far."""
+        feasible ones. ``done[start:]`` holds what has been yielded so far; axes already in
+        ``done`` are skipped."""
         if self.planar:
             for w in self.candidates(reference, sol):
                 yield self.solve_axis(w, reference, region)
@@ -166,8 +207,9 @@ class SpatialSolver:
             if polished is not None:
                 yield polished
         for w in self.candidates(reference, sol):
-            yield self.solve_axis(w, reference, region)
-        sphere = sorted((r for r in done if r.v_hat is not None and r.omega.any()), key=lambda r: r.cost)
+            if not any(np.array_equal(w, r.omega) for r in done):
+                yield self.solve_axis(w, reference, region)
+        sphere = sorted((r for r in done[start:] if r.v_hat is not None and r.omega.any()), key=lambda r: r.cost)
         for r in sphere[:2]:
             polished = self._polish(r, reference, region)
             if polished is not None:
@@ -323,6 +365,11 @@ class SpatialSolver:
         if not np.all(np.isfinite(res.x)) or n < 0.5:
             return None
         return w / n
+
+
+def _meets(r: AxisResult, bound: float) -> bool:
+    """``J(r) - bound <= GAP_ABS + GAP_REL |J(r)|``: ``r`` is certified globally optimal."""
+    return r.v_hat is not None and r.cost - bound <= GAP_ABS + GAP_REL * abs(r.cost)
 
 
 def rotation_axis(R: np.ndarray) -> np.ndarray | None:
