@@ -10,8 +10,12 @@ robot, 30 % of the regions with a few millimetres of clearance on some faces):
   moments back; ``extras["relaxation_time"]``) and the rest (candidate axes, polish, checks);
 * faces no command can reach are dropped from the relaxation first (exact;
   ``SpatialSolver.screen_faces``), and the table says how many were kept;
-* both relaxations: face certificates localized by ``z = (1, omega_hat)`` (the default) and
-  imposed alone (``localize_branches=False``, smaller);
+* the relaxation paths side by side, interleaved scenario by scenario: ``staged`` (the default:
+  the unlocalized relaxation first, the localized one only when no candidate meets the first
+  bound; ``SpatialSolver.staged``), the localized relaxation alone, the same with Clarabel's
+  iterative refinement on (the previous default), and the unlocalized relaxation alone
+  (``localize_branches=False``); "optimal" always means the cost is within ``1e-6 + 1e-5 |J|``
+  of the dual bound of ``SpatialMomentProgram.dual_bound``;
 * the independent containment check of the returned pose (``sos_safety.certify``);
 * with ``--planar``, the same robots with motion restricted to the plane (``motion="planar"``,
   the exact enumeration) in extruded planar regions, for comparison.
@@ -22,7 +26,6 @@ Usage: python scripts/bench_solver_3d.py [--scenarios 200] [--seed 0] [--output-
 from __future__ import annotations
 
 import argparse
-import itertools
 import sys
 import time
 from dataclasses import replace
@@ -33,6 +36,7 @@ from tqdm import tqdm
 
 from sos_safety import ControllerConfig, Pose3D, SafeTwistController, certify
 from sos_safety.scenarios import extrude, extrude_region, named_shapes, named_shapes_3d, scenarios, scenarios_3d
+from sos_safety.spatial import KKT_SETTINGS, RELAXATION_SETTINGS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_solver import machine, stats  # noqa: E402
@@ -45,51 +49,77 @@ def _median(ms: np.ndarray) -> str:
     return f"{np.median(ms):.1f}" if ms.size else "-"
 
 
+def variants() -> dict[str, tuple]:
+    """``name: (config, staged, Clarabel settings)`` of the relaxation paths compared."""
+    return {
+        "staged (default)": (CONFIG, True, RELAXATION_SETTINGS),
+        "localized alone": (CONFIG, False, RELAXATION_SETTINGS),
+        "localized alone, iterative refinement (old default)": (CONFIG, False, KKT_SETTINGS),
+        "unlocalized": (replace(CONFIG, localize_branches=False), False, RELAXATION_SETTINGS),
+    }
+
+
 def run_spatial(n: int, seed: int) -> list[dict]:
+    """Every variant on the same scenarios, interleaved scenario by scenario (the variant order
+    rotates) so that machine load falls on all of them alike."""
     rows = []
-    variants = {"localized (default)": CONFIG, "unlocalized": replace(CONFIG, localize_branches=False)}
-    for (name, robot), (variant, config) in itertools.product(named_shapes_3d().items(), variants.items()):
-        ctl = SafeTwistController(robot, config)
-        cases = scenarios_3d(robot, n, seed)
-        for m in range(6, 13):  # compile every face count once, untimed
-            ctl.spatial.program(m)
-        total, relax, faces, kept, statuses, violations, gaps = [], [], [], [], {}, 0, []
-        for case in tqdm(cases, desc=f"{name} {variant}", file=sys.stderr, leave=False):
-            t0 = time.perf_counter()
-            sol = ctl.solve(case.reference, case.region)
-            total.append(time.perf_counter() - t0)
-            relax.append(sol.extras.get("relaxation_time", np.nan))
-            faces.append(case.region.n_faces)
-            kept.append(sol.extras.get("relaxation_faces", case.region.n_faces))
-            statuses[sol.status] = statuses.get(sol.status, 0) + 1
-            violations += not certify(robot, case.region, sol.pose).contained
-            if "gap" in sol.extras:
-                gaps.append(sol.extras["gap"])
-        t, r = 1e3 * np.array(total), 1e3 * np.array(relax)
-        s = stats(t)
-        faces_arr = np.array(faces)
-        small, large = t[faces_arr <= 8], t[faces_arr >= 10]
-        rows.append(
-            {
-                "robot": name,
-                "relaxation": variant,
-                "scenarios": n,
-                "min ms": f"{s['min']:.1f}",
-                "max ms": f"{s['max']:.1f}",
-                "avg ms": f"{s['avg']:.1f}",
-                "median ms": f"{s['median']:.1f}",
-                "p99 ms": f"{s['p99']:.1f}",
-                "relaxation median ms": f"{np.nanmedian(r):.1f}",
-                "rest median ms": f"{np.nanmedian(t - r):.1f}",
-                "median ms, 6-8 / 10-12 faces": f"{_median(small)} / {_median(large)}",
-                "faces kept in the relaxation (median)": f"{np.median(kept):.0f} of {np.median(faces_arr):.0f}",
-                "optimal (certified by the bound)": f"{100 * statuses.get('optimal', 0) / n:.1f} %",
-                "fallback": f"{100 * statuses.get('fallback', 0) / n:.1f} %",
-                "stopped": f"{100 * statuses.get('stopped', 0) / n:.1f} %",
-                "largest gap to bound": f"{max(gaps):.2e}" if gaps else "-",
-                "containment violations": violations,
-            }
-        )
+    for name, robot in named_shapes_3d().items():
+        ctls = {}
+        for variant, (config, staged, settings) in variants().items():
+            ctl = SafeTwistController(robot, config)
+            ctl.spatial.staged = staged
+            ctl.spatial.relaxation_settings = dict(settings)
+            for m in range(13):  # compile every face count the screening can leave, untimed
+                for localized in {config.localize_branches, False}:
+                    ctl.spatial.program(m, localized)
+            ctls[variant] = ctl
+        rec = {
+            v: {"total": [], "relax": [], "kept": [], "faces": [], "status": [], "gap": [], "stages": [], "viol": 0}
+            for v in ctls
+        }
+        order = list(ctls)
+        for i, case in enumerate(tqdm(scenarios_3d(robot, n, seed), desc=name, file=sys.stderr, leave=False)):
+            for variant in order[i % len(order) :] + order[: i % len(order)]:
+                r = rec[variant]
+                t0 = time.perf_counter()
+                sol = ctls[variant].solve(case.reference, case.region)
+                r["total"].append(time.perf_counter() - t0)
+                r["relax"].append(sol.extras.get("relaxation_time", np.nan))
+                r["faces"].append(case.region.n_faces)
+                r["kept"].append(sol.extras.get("relaxation_faces", case.region.n_faces))
+                r["status"].append(sol.status)
+                r["stages"].append(sol.extras.get("relaxation_stages", 1))
+                r["viol"] += not certify(robot, case.region, sol.pose).contained
+                if "gap" in sol.extras:
+                    r["gap"].append(sol.extras["gap"])
+        for variant, r in rec.items():
+            t, rl = 1e3 * np.array(r["total"]), 1e3 * np.array(r["relax"])
+            s = stats(t)
+            faces_arr = np.array(r["faces"])
+            small, large = t[faces_arr <= 8], t[faces_arr >= 10]
+            status = r["status"]
+            rows.append(
+                {
+                    "robot": name,
+                    "relaxation": variant,
+                    "scenarios": n,
+                    "min ms": f"{s['min']:.1f}",
+                    "max ms": f"{s['max']:.1f}",
+                    "avg ms": f"{s['avg']:.1f}",
+                    "median ms": f"{s['median']:.1f}",
+                    "p99 ms": f"{s['p99']:.1f}",
+                    "relaxation median ms": f"{np.nanmedian(rl):.1f}",
+                    "rest median ms": f"{np.nanmedian(t - rl):.1f}",
+                    "median ms, 6-8 / 10-12 faces": f"{_median(small)} / {_median(large)}",
+                    "faces kept in the relaxation (median)": f"{np.median(r['kept']):.0f} of {np.median(faces_arr):.0f}",  # noqa: E501
+                    "second relaxation run": f"{100 * r['stages'].count(2) / n:.1f} %",
+                    "optimal (certified by the bound)": f"{100 * status.count('optimal') / n:.1f} %",
+                    "fallback": f"{100 * status.count('fallback') / n:.1f} %",
+                    "stopped": f"{100 * status.count('stopped') / n:.1f} %",
+                    "largest gap to bound": f"{max(r['gap']):.2e}" if r["gap"] else "-",
+                    "containment violations": r["viol"],
+                }
+            )
     return rows
 
 
@@ -136,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{' --planar' if args.planar else ''}`: random free polyhedra of 6-12 faces containing the "
         "robot (30 % with millimetre clearances), references within 1 m and 1 rad; dt = 0.1 s, "
         "omega_max = 1 rad/s, v_max = 0.5 m/s, Q_p = diag(5, 2, 1), Q_R = 0.1 I_9. Programs are "
-        "compiled once per face count before timing.\n\n"
+        "compiled once per face count before timing; the variants run interleaved on each scenario.\n\n"
         f"Machine: {machine()}\n\n{markdown_table(rows)}\n"
     )
     if args.planar:
