@@ -98,6 +98,8 @@ class SpatialSolver:
         self._programs: dict[int, SpatialMomentProgram] = {}
         #: Drop faces no command can reach from the relaxation (exact; see screen_faces).
         self.screen = True
+        #: Polyhedra: drop vertex certificates implied on G (exact; see screen_vertices).
+        self.screen_vertex_certificates = True
         #: Run the unlocalized relaxation first and the localized one only when no candidate
         #: meets the first bound (see solve); ``False``: the configured relaxation alone.
         self.staged = True
@@ -111,19 +113,23 @@ class SpatialSolver:
             self._polish_points = robot.boundary(512)
 
     # ------------------------------------------------------------------------------------------
-    def program(self, n_faces: int, localized: bool | None = None) -> SpatialMomentProgram:
+    def program(
+        self, n_faces: int, localized: bool | None = None, n_vertices: int | None = None
+    ) -> SpatialMomentProgram:
         """The compiled relaxation for ``n_faces`` faces, with the face certificates localized by
-        ``z = (1, omega_hat)`` or not (``None``: as ``config.localize_branches`` says)."""
+        ``z = (1, omega_hat)`` or not (``None``: as ``config.localize_branches`` says), and for
+        polyhedra ``n_vertices`` vertex certificates per face (``None``: every vertex)."""
         localized = self.config.localize_branches if localized is None else localized
-        prog = self._programs.get((n_faces, localized))
+        key = (n_faces, localized, n_vertices)
+        prog = self._programs.get(key)
         if prog is None:
             cfg = (
                 self.config
                 if localized == self.config.localize_branches
                 else replace(self.config, localize_branches=localized)
             )
-            prog = self._programs[(n_faces, localized)] = SpatialMomentProgram(
-                self.robot, cfg, n_faces, self.margin, self.planar
+            prog = self._programs[key] = SpatialMomentProgram(
+                self.robot, cfg, n_faces, self.margin, self.planar, n_vertices
             )
             prog.program.settings_overrides = self.relaxation_settings
         return prog
@@ -138,20 +144,19 @@ class SpatialSolver:
         extras: dict = {}
         bound = math.nan
         results: list[AxisResult] = []
-        if not use_relaxation:
-            stages: tuple = (None,)
-        elif self.staged and self.config.localize_branches and not self.planar:
-            stages = (False, True)
-        else:
-            stages = (self.config.localize_branches,)
-        near = self.screen_faces(region) if use_relaxation else region
         if use_relaxation:
+            near, vertices, stages = self.relaxation_inputs(region)
             extras.update(relaxation_faces=near.n_faces, relaxation_time=0.0, solver_time=0.0, iterations=0)
+            if vertices is not None:
+                extras["relaxation_vertices"] = vertices.shape[1]
+        else:
+            near, vertices, stages = region, None, (None,)
+        n_vertices = None if vertices is None else vertices.shape[1]
         for localized in stages:
             sol = None
             if localized is not None:
                 t0 = time.perf_counter()
-                sol = self.program(near.n_faces, localized).solve(reference, near)
+                sol = self.program(near.n_faces, localized, n_vertices).solve(reference, near, vertices)
                 if math.isfinite(sol.bound):  # valid whatever the solver's status (see dual_bound)
                     bound = sol.bound if math.isnan(bound) else max(bound, sol.bound)
                 extras["relaxation_time"] += time.perf_counter() - t0
@@ -177,6 +182,25 @@ class SpatialSolver:
             extras["gap"] = best.cost - bound
             status = "optimal" if _meets(best, bound) else "fallback"
         return best.omega, best.v_hat, status, extras
+
+    def relaxation_inputs(self, region: Polytope) -> tuple[Polytope, np.ndarray | None, tuple]:
+        """``(faces, vertices, stages)`` the relaxation runs on: the screened faces, the vertex
+        certificates kept (polyhedra) and the ``localized`` flag of each stage."""
+        near, vertices = self.screen_faces(region), None
+        if isinstance(self.robot, Polyhedron) and self.screen and self.screen_vertex_certificates:
+            near, vertices = self.screen_vertices(near)
+        if self.staged and self.config.localize_branches and not self.planar:
+            stages: tuple = (False, True)
+        else:
+            stages = (self.config.localize_branches,)
+        return near, vertices, stages
+
+    def prepare(self, region: Polytope) -> None:
+        """Compile now the relaxations a solve in ``region`` would use (a first solve for a new
+        number of faces or kept vertices compiles its program, 20-150 ms)."""
+        near, vertices, stages = self.relaxation_inputs(region)
+        for localized in stages:
+            self.program(near.n_faces, localized, None if vertices is None else vertices.shape[1])
 
     def _search(self, reference: Pose3D, region: Polytope, sol, bound: float, results: list[AxisResult]) -> bool:
         """Append the candidates from ``sol`` to ``results`` until one meets ``bound`` (then
@@ -255,6 +279,45 @@ class SpatialSolver:
         if keep.all():
             return region
         return Polytope._trusted(np.ascontiguousarray(region.A[keep]), np.ascontiguousarray(region.b[keep]))
+
+    def screen_vertices(self, region: Polytope) -> tuple[Polytope, np.ndarray | None]:
+        """``(faces, vertices)``: for each face the polyhedron's vertices whose certificate is not
+        implied on ``G`` by another's (``vertices`` ``(n_faces, K)``, rows with fewer padded with
+        dropped vertices), and only the faces that keep one.
+
+        On the variety ``|R - I| <= 2 sin(theta / 2) = rho`` and ``|p| <= theta v_limit``, so
+        ``a^T R (s_j - s_k) >= a^T (s_j - s_k) - rho |a| |s_j - s_k|``: when that is positive,
+        vertex ``s_j`` is always further along ``a`` than ``s_k`` and ``s_k``'s certificate
+        follows from ``s_j``'s (strict, hence acyclic: every dropped vertex has an undominated
+        dominator). A vertex with ``b - margin - a^T s_k > |a| (theta v_limit + rho |s_k|)``
+        holds for every command. Dropping either kind leaves the certified set, hence the
+        relaxation's validity, unchanged; ``rho`` is ``0`` for ``omega_hat = 0``, so it covers
+        both parts of the variety."""
+        S = self.robot.vertices
+        theta = self.config.theta
+        rho = 2.0 * math.sin(theta / 2.0)
+        norms = np.linalg.norm(region.A, axis=1)
+        h = region.A @ S.T  # (faces, vertices): a_i^T s_k
+        dist = np.linalg.norm(S[:, None, :] - S[None, :, :], axis=2)  # |s_j - s_k|
+        # dominated[i, k]: some j with a_i^T (s_j - s_k) > rho |a_i| |s_j - s_k|
+        lead = h[:, :, None] - h[:, None, :] - rho * norms[:, None, None] * dist[None, :, :]
+        dominated = (lead > 1e-12).any(axis=1)
+        reach = norms[:, None] * (theta * self.config.v_limit + rho * np.linalg.norm(S, axis=1))[None, :]
+        slack = (region.b - self.margin)[:, None] - h > reach + 1e-12
+        keep = ~(dominated | slack)
+        faces = np.flatnonzero(keep.any(axis=1))
+        K = int(keep[faces].sum(axis=1).max()) if faces.size else 1
+        vertices = np.empty((faces.size, K), dtype=np.int64)
+        for row, i in enumerate(faces):
+            # Pad with the dropped vertices furthest along a_i: still valid certificates, and not
+            # duplicates (repeated blocks make the dual degenerate; Clarabel then stalls more often).
+            order = np.argsort(~keep[i], kind="stable")  # kept first, in index order
+            rest = order[keep[i].sum() :]
+            rest = rest[np.argsort(-h[i, rest], kind="stable")]
+            vertices[row] = np.concatenate([order[: keep[i].sum()], rest])[:K]
+        if faces.size < region.n_faces:
+            region = Polytope._trusted(np.ascontiguousarray(region.A[faces]), np.ascontiguousarray(region.b[faces]))
+        return region, vertices
 
     def _relaxation_point(self, sol) -> AxisResult | None:
         """``(omega_bar / |omega_bar|, N(omega_bar) p_bar)`` from the relaxation's first moments."""

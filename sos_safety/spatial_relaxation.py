@@ -78,8 +78,18 @@ def _add(a: Exponent, b: Exponent) -> Exponent:
 class SpatialMomentProgram(TrackingCost):
     """Compiled relaxation for one robot, configuration, motion mode and number of faces."""
 
-    def __init__(self, robot: Shape, config, n_faces: int, margin: float, planar: bool):
+    def __init__(self, robot: Shape, config, n_faces: int, margin: float, planar: bool, n_vertices: int | None = None):
+        """``n_vertices`` (polyhedra): vertex certificates per face, the vertices chosen per solve
+        (``solve(..., vertices=)``); ``None``: every vertex of the robot."""
         self.config, self.n_faces = config, n_faces
+        self.robot = robot
+        if isinstance(robot, Polyhedron):
+            n_all = robot.vertices.shape[0]
+            self.n_vertices = n_all if n_vertices is None else int(n_vertices)
+            if not 1 <= self.n_vertices <= n_all:
+                raise ValueError(f"n_vertices must be in [1, {n_all}], got {n_vertices}")
+        else:
+            self.n_vertices = None
         ideal = self.ideal = ScrewIdeal(planar)
         self._index: dict[Exponent, int] = {}
         omega_basis = [
@@ -129,16 +139,22 @@ class SpatialMomentProgram(TrackingCost):
             ]
         )
 
-        n_par = 4 * n_faces  # a_i (3 each), then b_i
+        # Parameters: a_i (3 each), then b_i, then (polyhedra) W_ik = a_i s_k^T (9 each) for the
+        # vertex s_k in slot k of face i, so that the vertices can change between solves.
+        n_slots = self.n_vertices or 0
+        n_par = 4 * n_faces + 9 * n_faces * n_slots
         gram_blocks = []
         for i in range(n_faces):
             a_par, b_par = [3 * i + j for j in range(3)], 3 * n_faces + i
             if isinstance(robot, Polyhedron):
-                for s in robot.vertices:
-                    # g_ik = b_i - margin - sum_j a_ij (R s + p)_j
+                for k in range(n_slots):
+                    w0 = 4 * n_faces + 9 * (i * n_slots + k)
+                    # g_ik = b_i - margin - a_i^T p - sum_jl (a_ij s_kl) R_jl
                     g = {b_par: one, -1: -margin * one}
                     for j in range(3):
-                        g[a_par[j]] = -1.0 * (sum((float(s[l]) * R[j][l] for l in range(3)), zero_poly) + p[j])
+                        g[a_par[j]] = -1.0 * p[j]
+                        for l in range(3):
+                            g[w0 + 3 * j + l] = -1.0 * R[j][l]
                     psd_block(localize(g, z_faces))
             elif isinstance(robot, Ellipsoid):
                 E = robot.semi_axes
@@ -314,10 +330,26 @@ class SpatialMomentProgram(TrackingCost):
         rounding = 8.0 * np.finfo(float).eps * (len(rows) + len(z)) * size
         return float(-(b @ z) - abs(r) @ self._x_max - rounding)
 
-    def solve(self, reference: Pose3D, region: Polytope) -> SpatialMomentSolution:
+    def parameters(self, region: Polytope, vertices: np.ndarray | None = None) -> np.ndarray:
+        """The program's parameters for ``region`` and (polyhedra) the vertex indices
+        ``vertices`` ``(n_faces, n_vertices)`` certified on each face (``None``: all, in order)."""
         if region.n_faces != self.n_faces:
             raise ValueError(f"program compiled for {self.n_faces} faces, region has {region.n_faces}")
-        params = np.concatenate([region.A.reshape(-1), region.b])
+        parts = [region.A.reshape(-1), region.b]
+        if self.n_vertices is not None:
+            S = self.robot.vertices
+            if vertices is None:
+                if self.n_vertices != S.shape[0]:
+                    raise ValueError(f"program certifies {self.n_vertices} vertices per face: give them")
+                vertices = np.broadcast_to(np.arange(S.shape[0]), (self.n_faces, S.shape[0]))
+            vertices = np.asarray(vertices)
+            if vertices.shape != (self.n_faces, self.n_vertices):
+                raise ValueError(f"vertices must have shape {(self.n_faces, self.n_vertices)}, got {vertices.shape}")
+            parts.append((region.A[:, None, :, None] * S[vertices][:, :, None, :]).reshape(-1))
+        return np.concatenate(parts)
+
+    def solve(self, reference: Pose3D, region: Polytope, vertices: np.ndarray | None = None) -> SpatialMomentSolution:
+        params = self.parameters(region, vertices)
         q = self.cost_vector(reference)
         res = self.program.solve(q, self.program.b0, params)
         y = res.x[: self.n_y]
