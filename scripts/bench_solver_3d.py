@@ -8,12 +8,14 @@ robot, 30 % of the regions with a few millimetres of clearance on some faces):
   relaxation, candidate axes, polish and the independent check, timed end to end;
 * its parts: the relaxation (numbers into the compiled program, Clarabel, reading the
   moments back; ``extras["relaxation_time"]``) and the rest (candidate axes, polish, checks);
-* faces no command can reach are dropped from the relaxation first (exact;
-  ``SpatialSolver.screen_faces``), and the table says how many were kept;
+* faces no command can reach are dropped from the relaxation first, and for the box the vertex
+  certificates implied by another vertex's or beyond reach (exact; ``SpatialSolver.screen_faces``,
+  ``screen_vertices``); the table says how many faces were kept;
 * the relaxation paths side by side, interleaved scenario by scenario: ``staged`` (the default:
   the unlocalized relaxation first, the localized one only when no candidate meets the first
   bound; ``SpatialSolver.staged``), the localized relaxation alone, the same with Clarabel's
-  iterative refinement on (the previous default), and the unlocalized relaxation alone
+  iterative refinement on and every vertex certified (the previous default), and the
+  unlocalized relaxation alone
   (``localize_branches=False``); "optimal" always means the cost is within ``1e-6 + 1e-5 |J|``
   of the dual bound of ``SpatialMomentProgram.dual_bound``;
 * the independent containment check of the returned pose (``sos_safety.certify``);
@@ -50,12 +52,12 @@ def _median(ms: np.ndarray) -> str:
 
 
 def variants() -> dict[str, tuple]:
-    """``name: (config, staged, Clarabel settings)`` of the relaxation paths compared."""
+    """``name: (config, staged, vertex screening, Clarabel settings)`` of the paths compared."""
     return {
-        "staged (default)": (CONFIG, True, RELAXATION_SETTINGS),
-        "localized alone": (CONFIG, False, RELAXATION_SETTINGS),
-        "localized alone, iterative refinement (old default)": (CONFIG, False, KKT_SETTINGS),
-        "unlocalized": (replace(CONFIG, localize_branches=False), False, RELAXATION_SETTINGS),
+        "staged (default)": (CONFIG, True, True, RELAXATION_SETTINGS),
+        "localized alone": (CONFIG, False, True, RELAXATION_SETTINGS),
+        "localized alone, all vertices, iterative refinement (old default)": (CONFIG, False, False, KKT_SETTINGS),
+        "unlocalized": (replace(CONFIG, localize_branches=False), False, True, RELAXATION_SETTINGS),
     }
 
 
@@ -65,13 +67,11 @@ def run_spatial(n: int, seed: int) -> list[dict]:
     rows = []
     for name, robot in named_shapes_3d().items():
         ctls = {}
-        for variant, (config, staged, settings) in variants().items():
+        for variant, (config, staged, vertex_screen, settings) in variants().items():
             ctl = SafeTwistController(robot, config)
             ctl.spatial.staged = staged
+            ctl.spatial.screen_vertex_certificates = vertex_screen
             ctl.spatial.relaxation_settings = dict(settings)
-            for m in range(13):  # compile every face count the screening can leave, untimed
-                for localized in {config.localize_branches, False}:
-                    ctl.spatial.program(m, localized)
             ctls[variant] = ctl
         rec = {
             v: {"total": [], "relax": [], "kept": [], "faces": [], "status": [], "gap": [], "stages": [], "viol": 0}
@@ -81,6 +81,7 @@ def run_spatial(n: int, seed: int) -> list[dict]:
         for i, case in enumerate(tqdm(scenarios_3d(robot, n, seed), desc=name, file=sys.stderr, leave=False)):
             for variant in order[i % len(order) :] + order[: i % len(order)]:
                 r = rec[variant]
+                ctls[variant].spatial.prepare(case.region)  # compile its programs, untimed
                 t0 = time.perf_counter()
                 sol = ctls[variant].solve(case.reference, case.region)
                 r["total"].append(time.perf_counter() - t0)
@@ -166,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{' --planar' if args.planar else ''}`: random free polyhedra of 6-12 faces containing the "
         "robot (30 % with millimetre clearances), references within 1 m and 1 rad; dt = 0.1 s, "
         "omega_max = 1 rad/s, v_max = 0.5 m/s, Q_p = diag(5, 2, 1), Q_R = 0.1 I_9. Programs are "
-        "compiled once per face count before timing; the variants run interleaved on each scenario.\n\n"
+        "compiled (once per face and kept-vertex count) before timing; the variants run interleaved "
+        "on each scenario.\n\n"
         f"Machine: {machine()}\n\n{markdown_table(rows)}\n"
     )
     if args.planar:

@@ -15,7 +15,10 @@ def test_bench_solver_3d_writes_a_table(tmp_path):
     mod = load_script("bench_solver_3d")
     assert mod.main(["--scenarios", "2", "--planar", "--output-dir", str(tmp_path)]) == 0
     text = (tmp_path / "bench_solver_3d.md").read_text()
-    rows = ("| box | staged (default) |", "| ellipsoid | localized alone, iterative refinement (old default) |")
+    rows = (
+        "| box | staged (default) |",
+        "| ellipsoid | localized alone, all vertices, iterative refinement (old default) |",
+    )
     for row in (*rows, "| ellipsoid | unlocalized |", "planar motion"):
         assert row in text
     csv = (tmp_path / "bench_solver_3d.csv").read_text().splitlines()

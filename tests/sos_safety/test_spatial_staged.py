@@ -67,13 +67,14 @@ def sampled_feasible_costs(robot, region, reference, margin, rng, n=300, around=
 
 @pytest.mark.parametrize("name", ["box", "ellipsoid"])
 def test_staged_equals_the_localized_relaxation_alone(name):
-    """Staged and single-stage (the previous path, iterative refinement on) on the same
+    """Staged and single-stage (the previous path: every vertex, iterative refinement on) on the same
     scenarios: every command certified, each path's bound below the other's cost (both are
     lower bounds of the same problem), and two "optimal" costs within the larger tolerance
     (``J_a <= bound_a + tol_a <= J* + tol_a <= J_b + tol_a``)."""
     robot = named_shapes_3d()[name]
     staged, single = SafeTwistController(robot, CONFIG_3D), SafeTwistController(robot, CONFIG_3D)
     single.spatial.staged = False
+    single.spatial.screen_vertex_certificates = False
     single.spatial.relaxation_settings = dict(KKT_SETTINGS)
     seen_stages, both_optimal = set(), 0
     for case in scenarios_3d(robot, 30, seed=0):
@@ -91,26 +92,32 @@ def test_staged_equals_the_localized_relaxation_alone(name):
     assert both_optimal >= 28
 
 
-def test_second_stage_bound_is_the_larger_of_the_two():
-    """The reported bound is the unlocalized bound when it certifies the command, else the
-    larger of the unlocalized and localized bounds, each recomputed here from its own program."""
+def test_second_stage_bound_is_the_larger_of_the_two(monkeypatch):
+    """The reported bound is the unlocalized relaxation's when that certifies the command, else
+    the larger of the unlocalized and localized bounds (recorded as each program returns them)."""
+    from sos_safety.spatial_relaxation import SpatialMomentProgram
+
+    returned: list = []
+    original = SpatialMomentProgram.solve
+
+    def recording(self, *args, **kwargs):
+        sol = original(self, *args, **kwargs)
+        returned.append((self.config.localize_branches, sol.bound))
+        return sol
+
+    monkeypatch.setattr(SpatialMomentProgram, "solve", recording)
     robot = named_shapes_3d()["box"]
     ctl = SafeTwistController(robot, CONFIG_3D)
     checked = {1: 0, 2: 0}
     for case in scenarios_3d(robot, 30, seed=0):
+        returned.clear()
         sol = ctl.solve(case.reference, case.region)
-        near = ctl.spatial.screen_faces(case.region)
-        unloc = ctl.spatial.program(near.n_faces, False).solve(case.reference, near).bound
         stages = sol.extras["relaxation_stages"]
+        assert [loc for loc, _ in returned] == [False, True][:stages]
         if stages == 1:
-            expected = unloc
-            assert sol.status == "optimal" and sol.cost - unloc <= tol(sol.cost)
-        else:
-            loc = ctl.spatial.program(near.n_faces, True).solve(case.reference, near).bound
-            expected = max(unloc, loc)
-        # The same program on the same data; a re-solve through the persistent solver agrees to
-        # ~1e-12 (its regularization state carries over), far below the gap between the bounds.
-        assert sol.extras["relaxation_bound"] == pytest.approx(expected, rel=0, abs=1e-9)
+            assert sol.status == "optimal" and sol.cost - returned[0][1] <= tol(sol.cost)
+        assert all(b <= sol.cost + FLOAT_SLACK for _, b in returned)  # each a lower bound
+        assert sol.extras["relaxation_bound"] == max(b for _, b in returned)
         checked[stages] += 1
     assert checked[1] > 0 and checked[2] > 0
 
@@ -145,7 +152,7 @@ def solved(request):
     sol = ctl.solve(case.reference, case.region)
     near = ctl.spatial.screen_faces(case.region)
     prog = ctl.spatial.program(near.n_faces, True)
-    params = np.concatenate([near.A.reshape(-1), near.b])
+    params = prog.parameters(near)
     q = prog.cost_vector(case.reference)
     res = prog.program.solve(q, prog.program.b0, params)
     costs = sampled_feasible_costs(
@@ -199,3 +206,61 @@ def test_general_shapes_keep_the_solver_bound():
     assert sol.certified and certify(robot, region, sol.pose).margin >= 0
     assert math.isfinite(sol.extras["relaxation_bound"])
     assert sol.extras["relaxation_bound"] <= sol.cost + tol(sol.cost)
+
+
+def test_vertex_screening_leaves_the_certified_set_unchanged():
+    """Brute force over sampled commands on the variety (unit axes and omega = 0, speeds in and
+    on the ball): on every face the dropped vertex certificates hold whenever the kept ones do
+    (max over all vertices of a^T (R s + p) is the max over the kept ones, or within the
+    face's bound), and faces left with no vertex hold for every command."""
+    robot = named_shapes_3d()["box"]
+    ctl = SafeTwistController(robot, CONFIG_3D)
+    rng = np.random.default_rng(3)
+    S, margin = robot.vertices, ctl.spatial.margin
+    dropped_vertices = dropped_faces = 0
+    for case in scenarios_3d(robot, 25, seed=7):
+        near = ctl.spatial.screen_faces(case.region)
+        kept_faces, vertices = ctl.spatial.screen_vertices(near)
+        kept_rows = [
+            int(np.flatnonzero((near.A == a).all(axis=1) & (near.b == b))[0])
+            for a, b in zip(kept_faces.A, kept_faces.b, strict=True)
+        ]
+        assert vertices.shape[0] == len(kept_rows) and vertices.max(initial=0) < S.shape[0]
+        kept_sets = {i: set(vertices[row].tolist()) for row, i in enumerate(kept_rows)}
+        dropped_faces += near.n_faces - len(kept_rows)
+        dropped_vertices += sum(S.shape[0] - len(k) for k in kept_sets.values())
+        for _ in range(150):
+            w = rng.normal(size=3)
+            w = w / np.linalg.norm(w) if rng.random() < 0.85 else np.zeros(3)
+            v = rng.normal(size=3)
+            v *= CONFIG_3D.v_limit * (1.0 if rng.random() < 0.5 else rng.random() ** (1 / 3)) / np.linalg.norm(v)
+            R, M = se3_step(w, CONFIG_3D.theta)
+            Z = (S @ R.T + M @ v) @ near.A.T  # (vertices, faces): a_i^T (R s_k + p)
+            for i in range(near.n_faces):
+                limit = near.b[i] - margin
+                if i in kept_sets:
+                    kept_max = Z[sorted(kept_sets[i]), i].max()
+                    # a dropped vertex is either below a kept one or within the bound; FLOAT_SLACK
+                    # covers the rounding of the products (inputs below 10).
+                    assert Z[:, i].max() <= max(kept_max, limit) + FLOAT_SLACK
+                else:
+                    assert Z[:, i].max() <= limit + FLOAT_SLACK
+    assert dropped_vertices > 0
+
+
+def test_vertex_screening_keeps_the_optimum():
+    """With and without vertex screening (both staged): every command certified, each bound below
+    the other's cost, and two "optimal" costs within the larger tolerance."""
+    robot = named_shapes_3d()["box"]
+    screened, full = SafeTwistController(robot, CONFIG_3D), SafeTwistController(robot, CONFIG_3D)
+    full.spatial.screen_vertex_certificates = False
+    fewer = 0
+    for case in scenarios_3d(robot, 20, seed=13):
+        a, b = screened.solve(case.reference, case.region), full.solve(case.reference, case.region)
+        assert a.certified and b.certified and "relaxation_vertices" not in b.extras
+        fewer += a.extras["relaxation_vertices"] < robot.vertices.shape[0]
+        assert a.extras["relaxation_bound"] <= b.cost + FLOAT_SLACK
+        assert b.extras["relaxation_bound"] <= a.cost + FLOAT_SLACK
+        if a.status == b.status == "optimal":
+            assert abs(a.cost - b.cost) <= max(tol(a.cost), tol(b.cost)) + FLOAT_SLACK
+    assert fewer >= 15
