@@ -16,6 +16,14 @@ choosing ``omega_hat`` on the screw variety ``{0} u S^2``:
   ``"optimal"`` when its cost meets the relaxation bound (a certificate of global optimality),
   ``"fallback"`` otherwise (certified safe, optimality not certified). If the relaxation fails,
   the candidates still give a certified command (the paper's fallback in spirit).
+
+Speed (``scripts/bench_solver_3d.py``): the relaxation is solved in stages (``staged``): first
+with the face certificates imposed alone (small), and only when no candidate meets that bound
+with them localized by ``z = (1, omega_hat)`` (tight); the bound used is the larger of the two.
+Faces and (polyhedra) vertex certificates that are implied on the whole variety are dropped
+first (``screen_faces``, ``screen_vertices``). The bound is
+:meth:`SpatialMomentProgram.dual_bound`, valid for whatever dual vector the solver returns, so
+the solver may run with iterative refinement off (``RELAXATION_SETTINGS``).
 """
 
 from __future__ import annotations
@@ -95,7 +103,7 @@ class SpatialSolver:
         self.robot, self.config, self.support = robot, config, support
         self.planar = config.motion == "planar"
         self.margin = config.margin + sampling_resolution(robot)
-        self._programs: dict[int, SpatialMomentProgram] = {}
+        self._programs: dict[tuple, SpatialMomentProgram] = {}
         #: Drop faces no command can reach from the relaxation (exact; see screen_faces).
         self.screen = True
         #: Polyhedra: drop vertex certificates implied on G (exact; see screen_vertices).

@@ -21,16 +21,20 @@ matrices by ``z = (1, omega)``. Every entry is a moment the moment matrix alread
 
 Face certificates, by the shape's quadratic module:
 
-* polyhedra (Farkas, exact): ``C_i = b_i - a_i^T (R s_k + p) >= 0`` for every vertex ``s_k``;
+* polyhedra (Farkas, exact): ``C_i = b_i - a_i^T (R s_k + p) >= 0`` for every vertex ``s_k``
+  (or the vertices the caller keeps per face: ``n_vertices`` slots, ``a_i s_k^T`` a parameter);
 * ellipsoids (S-lemma, exact): ``c_0 >= |E R^T a_i|`` with ``c_0 = b_i - a_i^T p``, as the PSD
   arrow matrix ``C_i = [[c_0, e^T], [e, c_0 I]]``, ``e = E R^T a_i``;
 * general sets: ``L_y(c_{B_i}) in QM_2k[f]`` by Gram matrices (the paper's averaged form).
 
 The speed limit enters as ``L_y(v_limit^2 - |N p|^2) >= 0`` and the arrow matrix of
 ``|N p| <= v_limit``. A PSD polynomial matrix times ``z z^T`` stays PSD on the variety, so every
-constraint is valid: the optimal value is a lower bound on the certified problem.
-:class:`SpatialMomentProgram` builds the structure once per (robot, config, number of faces);
-face normals and offsets enter as parameters, the reference and weights through the cost vector.
+constraint is valid: the optimal value is a lower bound on the certified problem. The bound the
+controller uses is :meth:`SpatialMomentProgram.dual_bound`, weak duality for the solver's dual
+vector with its residual bounded on ``G``, so it holds whatever the solver's accuracy.
+:class:`SpatialMomentProgram` builds the structure once per (robot, config, number of faces,
+vertex slots); face normals, offsets and the products ``a_i s_k^T`` enter as parameters, the
+reference and weights through the cost vector.
 """
 
 from __future__ import annotations
@@ -240,8 +244,11 @@ class SpatialMomentProgram(TrackingCost):
         self._e0 = dense({0: 1.0})
         self._omega = [self._index.get(_unit(i), -1) for i in range(3)]
         self._p = [self._index.get(_unit(i), -1) for i in range(3, 6)]
-        self._second = [[riesz(monomial(_add(_unit(i), _unit(j)))) for j in range(3)] for i in range(3)]
-        self._mm = [[riesz(monomial(_add(a, b))) for b in self.B] for a in self.B]
+        second = [[riesz(monomial(_add(_unit(i), _unit(j)))) for j in range(3)] for i in range(3)]
+        mm = [[riesz(monomial(_add(a, b))) for b in self.B] for a in self.B]
+        # L_y(omega omega^T) and M_B[y] as (entries x n_y) matrices: one product per solve.
+        self._second = np.stack([dense(d) for row in second for d in row])
+        self._mm = np.stack([dense(d) for row in mm for d in row])
 
     @staticmethod
     def _emit(bld: ConicBuilder, row: int, vec: dict[int, float], par: int, sign: float) -> None:
@@ -358,10 +365,8 @@ class SpatialMomentProgram(TrackingCost):
         else:  # the smaller of the primal and dual values: a lower bound to the solver's accuracy
             bound = min(res.objective, res.dual_objective) if res.ok else math.nan
 
-        def val(d: dict[int, float]) -> float:
-            return float(sum(c * y[k] for k, c in d.items()))
-
-        M = np.array([[val(d) for d in row] for row in self._mm])
+        nb = len(self.B)
+        M = (self._mm @ y).reshape(nb, nb)
         eig = np.linalg.eigvalsh(0.5 * (M + M.T))
         rank = int(np.sum(eig > self.config.rank_tol * max(eig[-1], 1e-300)))
         return SpatialMomentSolution(
@@ -369,7 +374,7 @@ class SpatialMomentProgram(TrackingCost):
             bound=bound,
             omega=np.array([y[k] if k >= 0 else 0.0 for k in self._omega]),
             p=np.array([y[k] if k >= 0 else 0.0 for k in self._p]),
-            second=np.array([[val(d) for d in row] for row in self._second]),
+            second=(self._second @ y).reshape(3, 3),
             rank=rank,
             solver_time=res.solver_time,
             iterations=res.iterations,
