@@ -316,7 +316,9 @@ class SpatialMomentProgram(TrackingCost):
         and localizing matrices of a point are PSD) and ``q^T x(u) = J(u)``. For ``z`` projected
         onto ``K* = K`` (the rows of the zero cone free) and ``r = q + A^T z``,
         ``J(u) = r^T x(u) + z^T s(u) - b^T z >= -b^T z - sum_k |r_k| X_k``. The last term covers
-        the solver's dual infeasibility; a few ulps per term cover the rounding of these sums."""
+        the solver's dual infeasibility. Rounding (of the projection and of these sums) is
+        allowed for by ``8 (nnz + m) eps`` times the magnitudes of the terms, the usual ``n eps``
+        bound on a sum of ``n`` terms with a factor of 8 to spare."""
         if not self._rigorous or not np.all(np.isfinite(z)):
             return math.nan
         z = z.copy()
