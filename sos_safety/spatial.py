@@ -111,6 +111,9 @@ class SpatialSolver:
         #: Run the unlocalized relaxation first and the localized one only when no candidate
         #: meets the first bound (see solve); ``False``: the configured relaxation alone.
         self.staged = True
+        #: SLSQP polish with analytic gradients and per-vertex face constraints (polyhedra,
+        #: ellipsoids); ``False``: differenced gradients of the max over vertices, as before.
+        self.analytic_polish = True
         #: Clarabel settings of the relaxations compiled from now on.
         self.relaxation_settings = dict(RELAXATION_SETTINGS)
         if isinstance(robot, Polyhedron):
@@ -391,42 +394,115 @@ class SpatialSolver:
                 return result
         return None
 
-    def _slsqp(self, start: AxisResult, reference: Pose3D, region: Polytope, backoff: float) -> np.ndarray | None:
+    def polish_problem(self, reference: Pose3D, region: Polytope, backoff: float) -> dict:
+        """The polish's smooth program in ``x = (omega_hat, v_hat)``: ``fun`` (``J``), the
+        inequalities ``ineq(x) >= 0`` (faces pulled in by ``backoff``, then ``v_limit^2 - |v|^2``)
+        and the equality ``|omega_hat|^2 - 1``, each with its Jacobian (``None`` for general
+        shapes, whose support is a max over boundary points; SLSQP then differences it).
+
+        ``R = I + sin(theta) K + (1 - cos(theta)) K^2`` and ``p = M v`` with
+        ``M = theta I + (1 - cos(theta)) K + (theta - sin(theta)) K^2``, ``K = [omega_hat]``, so
+        with ``E_i = [e_i]``: ``dK^2 / d omega_i = E_i K + K E_i``. Polyhedra get one inequality
+        per face and vertex, ``b - a^T (R s_k + p)`` (smooth, unlike the max over vertices);
+        ellipsoids ``b - a^T p - |E R^T a|``."""
         theta, vl = self.config.theta, self.config.v_limit
         Q_p, Q_R = self.config.Q_p, self.config.Q_R
         p_r, r_r = reference.position, reference.rotation.reshape(-1, order="F")
         A, b = region.A, region.b - self.margin - backoff
-        s, cth = math.sin(theta), math.cos(theta)
+        s, c1 = math.sin(theta), 1.0 - math.cos(theta)
         pts = self._polish_points
-        E = np.asarray(self.robot.semi_axes) if pts is None else None
+        E2 = np.asarray(self.robot.semi_axes) ** 2 if isinstance(self.robot, Ellipsoid) else None
+        gens = np.stack([hat(e) for e in np.eye(3)])  # E_i
+        I3 = np.eye(3)
 
-        def pose(x):
+        def parts(x):
             K = hat(x[:3])
             K2 = K @ K
-            R = np.eye(3) + s * K + (1 - cth) * K2
-            p = (theta * np.eye(3) + (1 - cth) * K + (theta - s) * K2) @ x[3:]
-            return R, p
+            R = I3 + s * K + c1 * K2
+            M = theta * I3 + c1 * K + (theta - s) * K2
+            return K, R, M
 
-        def cost(x):
-            R, p = pose(x)
-            e_p, e_R = p - p_r, R.reshape(-1, order="F") - r_r
+        def derivatives(K):
+            dK2 = gens @ K + K @ gens  # (3, 3, 3): d K^2 / d omega_i
+            return s * gens + c1 * dK2, c1 * gens + (theta - s) * dK2  # dR_i, dM_i
+
+        def fun(x):
+            _, R, M = parts(x)
+            e_p, e_R = M @ x[3:] - p_r, R.reshape(-1, order="F") - r_r
             return float(e_p @ Q_p @ e_p + e_R @ Q_R @ e_R)
 
-        def slack(x):
-            R, p = pose(x)
-            if pts is None:
-                h = np.sqrt((((A @ R) * E) ** 2).sum(axis=1))
-            else:
-                h = (A @ R @ pts.T).max(axis=1)
-            return np.concatenate([b - A @ p - h, [vl * vl - x[3:] @ x[3:]]])
+        def jac(x):
+            K, R, M = parts(x)
+            dR, dM = derivatives(K)
+            v = x[3:]
+            e_p, e_R = M @ v - p_r, R.reshape(-1, order="F") - r_r
+            g_p, g_R = 2.0 * Q_p @ e_p, 2.0 * Q_R @ e_R
+            d_omega = (dM @ v) @ g_p + dR.transpose(0, 2, 1).reshape(3, 9) @ g_R  # vec_F(dR_i)
+            return np.concatenate([d_omega, M.T @ g_p])
 
+        def ineq(x):
+            _, R, M = parts(x)
+            p = M @ x[3:]
+            if E2 is not None:
+                faces = b - A @ p - np.sqrt(((A @ R) ** 2 * E2).sum(axis=1))
+            elif isinstance(self.robot, Polyhedron):
+                faces = (b[:, None] - (A @ R) @ pts.T - (A @ p)[:, None]).reshape(-1)
+            else:
+                faces = b - A @ p - (A @ R @ pts.T).max(axis=1)
+            return np.concatenate([faces, [vl * vl - x[3:] @ x[3:]]])
+
+        def ineq_jac(x):
+            K, R, M = parts(x)
+            dR, dM = derivatives(K)
+            v = x[3:]
+            AM = A @ M
+            d_p = np.einsum("fj,ijl,l->fi", A, dM, v)  # a_f^T dM_i v
+            if E2 is not None:
+                u = A @ R  # rows u_f^T = a_f^T R
+                h = np.sqrt((u**2 * E2).sum(axis=1))
+                d_h = np.einsum("fl,l,fj,ijl->fi", u, E2, A, dR) / h[:, None]
+                rows = np.hstack([-(d_p + d_h), -AM])
+            else:
+                d_R = np.einsum("fj,ijl,kl->fki", A, dR, pts)  # a_f^T dR_i s_k
+                n_f, n_k = A.shape[0], pts.shape[0]
+                d_omega = -(d_R + d_p[:, None, :]).reshape(n_f * n_k, 3)
+                rows = np.hstack([d_omega, -np.repeat(AM, n_k, axis=0)])
+            return np.vstack([rows, np.concatenate([np.zeros(3), -2.0 * v])])
+
+        smooth = E2 is not None or isinstance(self.robot, Polyhedron)
+        return {
+            "fun": fun,
+            "jac": jac,
+            "ineq": ineq,
+            "ineq_jac": ineq_jac if smooth else None,
+            "eq": lambda x: x[:3] @ x[:3] - 1.0,
+            "eq_jac": lambda x: np.concatenate([2.0 * x[:3], np.zeros(3)]),
+        }
+
+    def _slsqp(self, start: AxisResult, reference: Pose3D, region: Polytope, backoff: float) -> np.ndarray | None:
+        prob = self.polish_problem(reference, region, backoff)
+        analytic = self.analytic_polish and prob["ineq_jac"] is not None
+        ineq = {"type": "ineq", "fun": prob["ineq"]}
+        eq = {"type": "eq", "fun": prob["eq"]}
+        if analytic:
+            ineq["jac"], eq["jac"] = prob["ineq_jac"], prob["eq_jac"]
+        elif isinstance(self.robot, Polyhedron):  # the previous form: the max over the vertices
+            n_f, n_k = region.n_faces, self._polish_points.shape[0]
+            full = prob["ineq"]
+
+            def ineq_max(x):
+                g = full(x)
+                return np.concatenate([g[:-1].reshape(n_f, n_k).min(axis=1), g[-1:]])
+
+            ineq["fun"] = ineq_max
         x0 = np.concatenate([start.omega, start.v_hat])
         try:
             res = minimize(
-                cost,
+                prob["fun"],
                 x0,
+                jac=prob["jac"] if analytic else None,
                 method="SLSQP",
-                constraints=[{"type": "eq", "fun": lambda x: x[:3] @ x[:3] - 1.0}, {"type": "ineq", "fun": slack}],
+                constraints=[eq, ineq],
                 options={"maxiter": 60, "ftol": 1e-12},
             )
         except (ValueError, np.linalg.LinAlgError):  # pragma: no cover - scipy numerical failure
