@@ -14,8 +14,8 @@ robot, 30 % of the regions with a few millimetres of clearance on some faces):
 * the relaxation paths side by side, interleaved scenario by scenario: ``staged`` (the default:
   the unlocalized relaxation first, the localized one only when no candidate meets the first
   bound; ``SpatialSolver.staged``), the localized relaxation alone, the same with Clarabel's
-  iterative refinement on and every vertex certified (the previous default), and the
-  unlocalized relaxation alone
+  iterative refinement on, every vertex certified and the polish on differenced gradients (the
+  previous default), and the unlocalized relaxation alone
   (``localize_branches=False``); "optimal" always means the cost is within ``1e-6 + 1e-5 |J|``
   of the dual bound of ``SpatialMomentProgram.dual_bound``;
 * the independent containment check of the returned pose (``sos_safety.certify``);
@@ -52,12 +52,21 @@ def _median(ms: np.ndarray) -> str:
 
 
 def variants() -> dict[str, tuple]:
-    """``name: (config, staged, vertex screening, Clarabel settings)`` of the paths compared."""
+    """``name: (config, SpatialSolver attributes)`` of the paths compared."""
+    new = {"relaxation_settings": RELAXATION_SETTINGS}
     return {
-        "staged (default)": (CONFIG, True, True, RELAXATION_SETTINGS),
-        "localized alone": (CONFIG, False, True, RELAXATION_SETTINGS),
-        "localized alone, all vertices, iterative refinement (old default)": (CONFIG, False, False, KKT_SETTINGS),
-        "unlocalized": (replace(CONFIG, localize_branches=False), False, True, RELAXATION_SETTINGS),
+        "staged (default)": (CONFIG, {**new, "staged": True}),
+        "localized alone": (CONFIG, {**new, "staged": False}),
+        "localized alone, all vertices, iterative refinement, differenced polish (old default)": (
+            CONFIG,
+            {
+                "staged": False,
+                "screen_vertex_certificates": False,
+                "relaxation_settings": KKT_SETTINGS,
+                "analytic_polish": False,
+            },
+        ),
+        "unlocalized": (replace(CONFIG, localize_branches=False), new),
     }
 
 
@@ -67,11 +76,11 @@ def run_spatial(n: int, seed: int) -> list[dict]:
     rows = []
     for name, robot in named_shapes_3d().items():
         ctls = {}
-        for variant, (config, staged, vertex_screen, settings) in variants().items():
+        for variant, (config, attributes) in variants().items():
             ctl = SafeTwistController(robot, config)
-            ctl.spatial.staged = staged
-            ctl.spatial.screen_vertex_certificates = vertex_screen
-            ctl.spatial.relaxation_settings = dict(settings)
+            for key, value in attributes.items():
+                assert hasattr(ctl.spatial, key), key
+                setattr(ctl.spatial, key, dict(value) if isinstance(value, dict) else value)
             ctls[variant] = ctl
         rec = {
             v: {"total": [], "relax": [], "kept": [], "faces": [], "status": [], "gap": [], "stages": [], "viol": 0}

@@ -17,7 +17,7 @@ def test_bench_solver_3d_writes_a_table(tmp_path):
     text = (tmp_path / "bench_solver_3d.md").read_text()
     rows = (
         "| box | staged (default) |",
-        "| ellipsoid | localized alone, all vertices, iterative refinement (old default) |",
+        "| ellipsoid | localized alone, all vertices, iterative refinement, differenced polish (old default) |",
     )
     for row in (*rows, "| ellipsoid | unlocalized |", "planar motion"):
         assert row in text

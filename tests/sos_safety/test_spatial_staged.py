@@ -264,3 +264,59 @@ def test_vertex_screening_keeps_the_optimum():
         if a.status == b.status == "optimal":
             assert abs(a.cost - b.cost) <= max(tol(a.cost), tol(b.cost)) + FLOAT_SLACK
     assert fewer >= 15
+
+
+@pytest.fixture(scope="module")
+def polish_problems():
+    """The polish's program for a box and an ellipsoid scenario (one region each)."""
+    out = []
+    for name in ("box", "ellipsoid"):
+        robot = named_shapes_3d()[name]
+        ctl = SafeTwistController(robot, CONFIG_3D)
+        case = scenarios_3d(robot, 2, seed=29)[1]
+        out.append(ctl.spatial.polish_problem(case.reference, case.region, 1e-6))
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    w=st.tuples(*[st.floats(-1.0, 1.0)] * 3).filter(lambda t: np.linalg.norm(t) > 0.1),
+    v=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
+    which=st.sampled_from([0, 1]),
+)
+def test_polish_gradients_match_central_differences(polish_problems, w, v, which):
+    """The analytic gradients of the polish's cost and constraints against central differences at
+    points with a unit axis (there ``R`` is a rotation, so the ellipsoid's support
+    ``|E R^T a| >= min(E) |a|`` is smooth). With step h = 1e-5 the difference errs by at most
+    h^2 / 6 |f'''| + eps |f| / h: the functions are polynomials of degree <= 4 in x (and a
+    square root bounded away from 0) with |f| <= 10 and |f'''| <= 1e3 on |x| <= 2, so at most
+    2e-8; 1e-6 leaves a factor 50."""
+    prob = polish_problems[which]
+    w = np.asarray(w) / np.linalg.norm(w)
+    x = np.concatenate([w, np.asarray(v)])
+    h = 1e-5
+    for f, df in (("fun", "jac"), ("ineq", "ineq_jac"), ("eq", "eq_jac")):
+        J = np.atleast_2d(prob[df](x))
+        fd = np.stack(
+            [(np.atleast_1d(prob[f](x + h * e)) - np.atleast_1d(prob[f](x - h * e))) / (2 * h) for e in np.eye(6)],
+            axis=-1,
+        )
+        assert J.shape == fd.shape
+        np.testing.assert_allclose(J, fd, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["box", "ellipsoid"])
+def test_analytic_polish_keeps_the_optimum(name):
+    """Analytic against differenced polish gradients (the previous polish): both certified, and
+    two "optimal" costs within the larger tolerance (both are within it of J*)."""
+    robot = named_shapes_3d()[name]
+    new, old = SafeTwistController(robot, CONFIG_3D), SafeTwistController(robot, CONFIG_3D)
+    old.spatial.analytic_polish = False
+    both = 0
+    for case in scenarios_3d(robot, 15, seed=31):
+        a, b = new.solve(case.reference, case.region), old.solve(case.reference, case.region)
+        assert a.certified and b.certified and certify(robot, case.region, a.pose).contained
+        if a.status == b.status == "optimal":
+            both += 1
+            assert abs(a.cost - b.cost) <= max(tol(a.cost), tol(b.cost)) + FLOAT_SLACK
+    assert both >= 12
