@@ -12,7 +12,8 @@ choosing ``omega_hat`` on the screw variety ``{0} u S^2``:
   bound and candidate axes (its first moment and the leading eigenvectors of
   ``L(omega omega^T)``); each candidate, the reference's own rotation axis, the coordinate axes
   and ``omega_hat = 0`` are evaluated exactly, the best sphere candidates are polished by SLSQP
-  on ``(omega_hat, v_hat)``, and the polished axis gets its exact convex program. The result is
+  on ``(omega_hat, v_hat)`` (analytic gradients, :meth:`SpatialSolver.polish_problem`), and the
+  polished axis gets its exact convex program. The result is
   ``"optimal"`` when its cost meets the relaxation bound (a certificate of global optimality),
   ``"fallback"`` otherwise (certified safe, optimality not certified). If the relaxation fails,
   the candidates still give a certified command (the paper's fallback in spirit).
