@@ -21,16 +21,20 @@ matrices by ``z = (1, omega)``. Every entry is a moment the moment matrix alread
 
 Face certificates, by the shape's quadratic module:
 
-* polyhedra (Farkas, exact): ``C_i = b_i - a_i^T (R s_k + p) >= 0`` for every vertex ``s_k``;
+* polyhedra (Farkas, exact): ``C_i = b_i - a_i^T (R s_k + p) >= 0`` for every vertex ``s_k``
+  (or the vertices the caller keeps per face: ``n_vertices`` slots, ``a_i s_k^T`` a parameter);
 * ellipsoids (S-lemma, exact): ``c_0 >= |E R^T a_i|`` with ``c_0 = b_i - a_i^T p``, as the PSD
   arrow matrix ``C_i = [[c_0, e^T], [e, c_0 I]]``, ``e = E R^T a_i``;
 * general sets: ``L_y(c_{B_i}) in QM_2k[f]`` by Gram matrices (the paper's averaged form).
 
 The speed limit enters as ``L_y(v_limit^2 - |N p|^2) >= 0`` and the arrow matrix of
 ``|N p| <= v_limit``. A PSD polynomial matrix times ``z z^T`` stays PSD on the variety, so every
-constraint is valid: the optimal value is a lower bound on the certified problem.
-:class:`SpatialMomentProgram` builds the structure once per (robot, config, number of faces);
-face normals and offsets enter as parameters, the reference and weights through the cost vector.
+constraint is valid: the optimal value is a lower bound on the certified problem. The bound the
+controller uses is :meth:`SpatialMomentProgram.dual_bound`, weak duality for the solver's dual
+vector with its residual bounded on ``G``, so it holds whatever the solver's accuracy.
+:class:`SpatialMomentProgram` builds the structure once per (robot, config, number of faces,
+vertex slots); face normals, offsets and the products ``a_i s_k^T`` enter as parameters, the
+reference and weights through the cost vector.
 """
 
 from __future__ import annotations
@@ -53,13 +57,16 @@ from .screw_ideal import N_VARS, ScrewIdeal
 @dataclass
 class SpatialMomentSolution:
     status: str  # Clarabel status
-    bound: float  # optimal value: a lower bound on the certified problem's J
+    bound: float  # a lower bound on the certified problem's J (see SpatialMomentProgram.dual_bound)
     omega: np.ndarray  # L_y(omega_hat)
     p: np.ndarray  # L_y(p), the mean translation
     second: np.ndarray  # L_y(omega_hat omega_hat^T), 3x3
     rank: int  # numerical rank of M_B[y*]
     solver_time: float
     iterations: int
+    #: ``True`` when ``bound`` is the dual bound that holds whatever the solver's accuracy;
+    #: ``False`` (general shapes, with Gram variables): the smaller of Clarabel's two values.
+    rigorous: bool = False
 
 
 def _unit(i: int) -> Exponent:
@@ -75,8 +82,18 @@ def _add(a: Exponent, b: Exponent) -> Exponent:
 class SpatialMomentProgram(TrackingCost):
     """Compiled relaxation for one robot, configuration, motion mode and number of faces."""
 
-    def __init__(self, robot: Shape, config, n_faces: int, margin: float, planar: bool):
+    def __init__(self, robot: Shape, config, n_faces: int, margin: float, planar: bool, n_vertices: int | None = None):
+        """``n_vertices`` (polyhedra): vertex certificates per face, the vertices chosen per solve
+        (``solve(..., vertices=)``); ``None``: every vertex of the robot."""
         self.config, self.n_faces = config, n_faces
+        self.robot = robot
+        if isinstance(robot, Polyhedron):
+            n_all = robot.vertices.shape[0]
+            self.n_vertices = n_all if n_vertices is None else int(n_vertices)
+            if not 1 <= self.n_vertices <= n_all:
+                raise ValueError(f"n_vertices must be in [1, {n_all}], got {n_vertices}")
+        else:
+            self.n_vertices = None
         ideal = self.ideal = ScrewIdeal(planar)
         self._index: dict[Exponent, int] = {}
         omega_basis = [
@@ -126,16 +143,22 @@ class SpatialMomentProgram(TrackingCost):
             ]
         )
 
-        n_par = 4 * n_faces  # a_i (3 each), then b_i
+        # Parameters: a_i (3 each), then b_i, then (polyhedra) W_ik = a_i s_k^T (9 each) for the
+        # vertex s_k in slot k of face i, so that the vertices can change between solves.
+        n_slots = self.n_vertices or 0
+        n_par = 4 * n_faces + 9 * n_faces * n_slots
         gram_blocks = []
         for i in range(n_faces):
             a_par, b_par = [3 * i + j for j in range(3)], 3 * n_faces + i
             if isinstance(robot, Polyhedron):
-                for s in robot.vertices:
-                    # g_ik = b_i - margin - sum_j a_ij (R s + p)_j
+                for k in range(n_slots):
+                    w0 = 4 * n_faces + 9 * (i * n_slots + k)
+                    # g_ik = b_i - margin - a_i^T p - sum_jl (a_ij s_kl) R_jl
                     g = {b_par: one, -1: -margin * one}
                     for j in range(3):
-                        g[a_par[j]] = -1.0 * (sum((float(s[l]) * R[j][l] for l in range(3)), zero_poly) + p[j])
+                        g[a_par[j]] = -1.0 * p[j]
+                        for l in range(3):
+                            g[w0 + 3 * j + l] = -1.0 * R[j][l]
                     psd_block(localize(g, z_faces))
             elif isinstance(robot, Ellipsoid):
                 E = robot.semi_axes
@@ -206,6 +229,7 @@ class SpatialMomentProgram(TrackingCost):
                 for par, vec in ent:
                     self._emit(bld, r0 + k, vec, par, -scale)
         self.program: CompiledProgram = bld.compile(n_par)
+        self._prepare_dual_bound(qm is None, theta * v_limit)
 
         def dense(d: dict[int, float]) -> np.ndarray:
             out = np.zeros(ny)
@@ -220,8 +244,11 @@ class SpatialMomentProgram(TrackingCost):
         self._e0 = dense({0: 1.0})
         self._omega = [self._index.get(_unit(i), -1) for i in range(3)]
         self._p = [self._index.get(_unit(i), -1) for i in range(3, 6)]
-        self._second = [[riesz(monomial(_add(_unit(i), _unit(j)))) for j in range(3)] for i in range(3)]
-        self._mm = [[riesz(monomial(_add(a, b))) for b in self.B] for a in self.B]
+        second = [[riesz(monomial(_add(_unit(i), _unit(j)))) for j in range(3)] for i in range(3)]
+        mm = [[riesz(monomial(_add(a, b))) for b in self.B] for a in self.B]
+        # L_y(omega omega^T) and M_B[y] as (entries x n_y) matrices: one product per solve.
+        self._second = np.stack([dense(d) for row in second for d in row])
+        self._mm = np.stack([dense(d) for row in mm for d in row])
 
     @staticmethod
     def _emit(bld: ConicBuilder, row: int, vec: dict[int, float], par: int, sign: float) -> None:
@@ -241,27 +268,117 @@ class SpatialMomentProgram(TrackingCost):
             "RR": [[ri * rj for rj in vecR] for ri in vecR],
         }
 
-    def solve(self, reference: Pose3D, region: Polytope) -> SpatialMomentSolution:
+    def _prepare_dual_bound(self, moments_only: bool, p_max: float) -> None:
+        """Data of :meth:`dual_bound`: the cone layout and ``X_k >= |x_k|`` on ``G``.
+
+        The variables are the moments of the standard monomials ``omega^a p^b``; at a point of
+        the variety ``|omega_j| <= 1`` and ``|p_j| <= |p| = |M v_hat| <= theta v_limit`` (the
+        singular values of ``M`` are ``theta`` and ``2 sin(theta / 2) <= theta``), so
+        ``|omega^a p^b| <= (theta v_limit)^|b|``. Gram variables (general shapes) have no such
+        bound, so those programs keep the solver's values."""
+        self._rigorous = moments_only and self.program.n_vars == self.n_y
+        x_max = np.ones(self.n_y)
+        for e, k in self._index.items():
+            x_max[k] = p_max ** sum(e[3:6])
+        self._x_max = x_max
+        self._entry_cols = np.repeat(np.arange(self.program.n_vars), np.diff(self.program.indptr))
+        self._dual_cones: list[tuple[int, int]] = []  # (start, dim) of the rows where z must be >= 0
+        psd: dict[int, list[int]] = {}
+        row = 0
+        for cone in self.program.cones:
+            name, dim = type(cone).__name__, int(cone.dim)
+            if name.startswith("PSD") or name.startswith("PyPSD"):
+                psd.setdefault(dim, []).append(row)
+                row += dim * (dim + 1) // 2
+            elif name.startswith("Nonnegative"):
+                self._dual_cones.append((row, dim))
+                row += dim
+            elif name.startswith("Zero"):
+                row += dim  # the dual of {0} is free
+            else:  # pragma: no cover - the builder emits only these three
+                raise TypeError(f"unexpected cone {name}")
+        # PSD blocks of one side, gathered for one batched eigendecomposition: z[rows] -> smat.
+        self._psd = []
+        for side, starts in psd.items():
+            pairs = svec_pairs(side)
+            tri = np.array(starts)[:, None] + np.arange(len(pairs))[None, :]
+            r_idx = np.array([r for r, _ in pairs])
+            c_idx = np.array([c for _, c in pairs])
+            scale = np.array([svec_scale(r, c) for r, c in pairs])
+            self._psd.append((side, tri, r_idx, c_idx, scale))
+
+    def dual_bound(self, q: np.ndarray, a_data: np.ndarray, z: np.ndarray) -> float:
+        """A lower bound on ``J`` over ``G`` from any dual vector ``z``, valid whatever the
+        solver's accuracy (``a_data``: the CSC data of ``A`` for this solve's parameters).
+
+        For the program ``min q^T x  s.t.  A x + s = b, s in K`` and a point ``u`` of ``G``, its
+        moment vector ``x(u)`` (the monomials at ``u``) is feasible with ``s(u) in K`` (moment
+        and localizing matrices of a point are PSD) and ``q^T x(u) = J(u)``. For ``z`` projected
+        onto ``K* = K`` (the rows of the zero cone free) and ``r = q + A^T z``,
+        ``J(u) = r^T x(u) + z^T s(u) - b^T z >= -b^T z - sum_k |r_k| X_k``. The last term covers
+        the solver's dual infeasibility. Rounding (of the projection and of these sums) is
+        allowed for by ``8 (nnz + m) eps`` times the magnitudes of the terms, the usual ``n eps``
+        bound on a sum of ``n`` terms with a factor of 8 to spare."""
+        if not self._rigorous or not np.all(np.isfinite(z)):
+            return math.nan
+        z = z.copy()
+        for start, dim in self._dual_cones:
+            np.maximum(z[start : start + dim], 0.0, out=z[start : start + dim])
+        for side, tri, r_idx, c_idx, scale in self._psd:
+            Z = np.zeros((tri.shape[0], side, side))
+            vals = z[tri] / scale
+            Z[:, r_idx, c_idx] = vals
+            Z[:, c_idx, r_idx] = vals
+            lam, V = np.linalg.eigh(Z)
+            Zp = (V * np.maximum(lam, 0.0)[:, None, :]) @ V.transpose(0, 2, 1)
+            z[tri] = Zp[:, r_idx, c_idx] * scale
+        rows, cols, n = self.program.indices, self._entry_cols, self.program.n_vars
+        r = q + np.bincount(cols, weights=a_data * z[rows], minlength=n)
+        b = self.program.b0
+        size = abs(b) @ abs(z) + (abs(q) + np.bincount(cols, weights=abs(a_data * z[rows]), minlength=n)) @ self._x_max
+        rounding = 8.0 * np.finfo(float).eps * (len(rows) + len(z)) * size
+        return float(-(b @ z) - abs(r) @ self._x_max - rounding)
+
+    def parameters(self, region: Polytope, vertices: np.ndarray | None = None) -> np.ndarray:
+        """The program's parameters for ``region`` and (polyhedra) the vertex indices
+        ``vertices`` ``(n_faces, n_vertices)`` certified on each face (``None``: all, in order)."""
         if region.n_faces != self.n_faces:
             raise ValueError(f"program compiled for {self.n_faces} faces, region has {region.n_faces}")
-        params = np.concatenate([region.A.reshape(-1), region.b])
-        res = self.program.solve(self.cost_vector(reference), self.program.b0, params)
+        parts = [region.A.reshape(-1), region.b]
+        if self.n_vertices is not None:
+            S = self.robot.vertices
+            if vertices is None:
+                if self.n_vertices != S.shape[0]:
+                    raise ValueError(f"program certifies {self.n_vertices} vertices per face: give them")
+                vertices = np.broadcast_to(np.arange(S.shape[0]), (self.n_faces, S.shape[0]))
+            vertices = np.asarray(vertices)
+            if vertices.shape != (self.n_faces, self.n_vertices):
+                raise ValueError(f"vertices must have shape {(self.n_faces, self.n_vertices)}, got {vertices.shape}")
+            parts.append((region.A[:, None, :, None] * S[vertices][:, :, None, :]).reshape(-1))
+        return np.concatenate(parts)
+
+    def solve(self, reference: Pose3D, region: Polytope, vertices: np.ndarray | None = None) -> SpatialMomentSolution:
+        params = self.parameters(region, vertices)
+        q = self.cost_vector(reference)
+        res = self.program.solve(q, self.program.b0, params)
         y = res.x[: self.n_y]
+        if self._rigorous:
+            bound = self.dual_bound(q, self.program.a_data(params), res.z)
+        else:  # the smaller of the primal and dual values: a lower bound to the solver's accuracy
+            bound = min(res.objective, res.dual_objective) if res.ok else math.nan
 
-        def val(d: dict[int, float]) -> float:
-            return float(sum(c * y[k] for k, c in d.items()))
-
-        M = np.array([[val(d) for d in row] for row in self._mm])
+        nb = len(self.B)
+        M = (self._mm @ y).reshape(nb, nb)
         eig = np.linalg.eigvalsh(0.5 * (M + M.T))
         rank = int(np.sum(eig > self.config.rank_tol * max(eig[-1], 1e-300)))
         return SpatialMomentSolution(
             status=res.status,
-            # The smaller of the primal and dual values: a lower bound to the solver's accuracy.
-            bound=min(res.objective, res.dual_objective) if res.ok else math.nan,
+            bound=bound,
             omega=np.array([y[k] if k >= 0 else 0.0 for k in self._omega]),
             p=np.array([y[k] if k >= 0 else 0.0 for k in self._p]),
-            second=np.array([[val(d) for d in row] for row in self._second]),
+            second=(self._second @ y).reshape(3, 3),
             rank=rank,
             solver_time=res.solver_time,
             iterations=res.iterations,
+            rigorous=self._rigorous,
         )
