@@ -24,6 +24,11 @@ class ForestTask:
     The policy sees the 360 lidar ranges min-pooled into ``lidar_sectors`` sectors and scaled
     by the range, the local reference and goal in the body frame, and the last twist
     (:class:`agents.rl.env.CompactObservation`); actions are rescaled to ``[-1, 1]^3``.
+
+    Behind the filter each step's reward is less ``correction_penalty`` times the filter's
+    correction ``|filtered - proposed|`` (m/s and rad/s, ``info["filter_correction"]``): the
+    filter keeps every command safe whatever the policy proposes, so without this a policy can
+    settle on pushing into a trunk that the filter holds it back from, and stall there.
     """
 
     env_id: str = "SOSNav/Forest-v0"
@@ -37,6 +42,7 @@ class ForestTask:
     max_episode_steps: int = 400
     lidar_sectors: int = 36
     robot: str = "rectangle"
+    correction_penalty: float = 0.05
     extra_env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def env_kwargs(self) -> dict[str, Any]:

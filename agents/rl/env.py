@@ -65,6 +65,20 @@ class CompactObservation(gym.ObservationWrapper):
         return compact_observation(observation, self.n_beams, self.n_sectors, self._range, self._twist_scale)
 
 
+class CorrectionPenalty(gym.Wrapper):
+    """Subtracts ``weight * info["filter_correction"]`` from each reward (see :class:`ForestTask`)."""
+
+    def __init__(self, env: gym.Env, weight: float):
+        super().__init__(env)
+        if not np.isfinite(weight) or weight < 0:
+            raise ConfigError(f"correction_penalty must be a finite number >= 0, got {weight!r}")
+        self.weight = float(weight)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward - self.weight * float(info.get("filter_correction", 0.0)), terminated, truncated, info
+
+
 def make_task_env(task: ForestTask, filtered: bool, render_mode: str | None = None, **env_overrides: Any) -> gym.Env:
     """One environment of ``task``, behind the safety filter when ``filtered``.
 
@@ -75,7 +89,7 @@ def make_task_env(task: ForestTask, filtered: bool, render_mode: str | None = No
     kwargs.update(env_overrides)
     env = gym.make(task.env_id, max_episode_steps=task.max_episode_steps, render_mode=render_mode, **kwargs)
     if filtered:
-        env = SafetyFilter(env)
+        env = CorrectionPenalty(SafetyFilter(env), task.correction_penalty)
     unit = np.ones(3, dtype=np.float32)
     env = RescaleAction(env, -unit, unit)
     return CompactObservation(env, task.lidar_sectors)

@@ -137,6 +137,24 @@ class SB3VectorEnv(VecEnv):
             env = inner
 
 
+class VectorCorrectionPenalty(gym.vector.VectorWrapper):
+    """:class:`agents.rl.env.CorrectionPenalty` on a batch: each world's reward less ``weight``
+    times its filter correction (none for a world being reset)."""
+
+    def __init__(self, env: VectorEnv, weight: float):
+        super().__init__(env)
+        if not np.isfinite(weight) or weight < 0:
+            raise ConfigError(f"correction_penalty must be a finite number >= 0, got {weight!r}")
+        self.weight = float(weight)
+
+    def step(self, actions):
+        obs, rewards, terminated, truncated, infos = self.env.step(actions)
+        if "filter_correction" in infos:
+            correction = np.where(infos["_filter_correction"], infos["filter_correction"], 0.0)
+            rewards = np.asarray(rewards, dtype=float) - self.weight * correction.astype(float)
+        return obs, rewards, terminated, truncated, infos
+
+
 class VectorCompactObservation(gym.vector.VectorObservationWrapper):
     """:class:`agents.rl.env.CompactObservation` on a batch: the same pooling and scaling, row by row."""
 
@@ -182,7 +200,7 @@ def make_task_vector_env(
     if filtered:
         from sos_safety import VectorSafetyFilter
 
-        env = VectorSafetyFilter(env)
+        env = VectorCorrectionPenalty(VectorSafetyFilter(env), task.correction_penalty)
     unit = np.ones(3, dtype=np.float32)
     env = RescaleAction(env, -unit, unit)
     return VectorCompactObservation(env, task.lidar_sectors, lidar_range, twist_scale)

@@ -148,3 +148,27 @@ def test_wall_clock_budget_stops_training_early():
                 progress=False)  # fmt: skip
     assert run.stopped_early and run.timesteps < 100_000
     assert run.train_time < 30.0
+
+
+def test_correction_penalty_is_the_weight_times_the_filters_correction():
+    weight = 0.7
+    penalised = make_task_env(replace(TINY, correction_penalty=weight), filtered=True)
+    plain = make_task_env(replace(TINY, correction_penalty=0.0), filtered=True)
+    try:
+        penalised.reset(seed=4)
+        plain.reset(seed=4)
+        corrected = 0
+        for _ in range(30):  # full speed sideways-and-turning: the filter has to change some of these
+            action = np.array([1.0, 1.0, 1.0], dtype=np.float32)
+            _, r, term, trunc, info = penalised.step(action)
+            _, r0, *_ = plain.step(action)
+            assert r == pytest.approx(r0 - weight * info["filter_correction"], abs=1e-12)
+            corrected += info["filter_correction"] > 0
+            if term or trunc:
+                break
+        assert corrected > 0
+    finally:
+        penalised.close()
+        plain.close()
+    with pytest.raises(ConfigError, match="correction_penalty"):
+        make_task_env(replace(TINY, correction_penalty=-1.0), filtered=True)
