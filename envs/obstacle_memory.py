@@ -58,11 +58,56 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from sos_safety import Pose2D
 
 from .lidar import LidarScan
+
+#: Slack (m, rad) on the angular windows of :func:`_pairs_within_angle`: far above the rounding
+#: of the frame changes and ``arctan2`` (~1e-14), so no pair within the distance is ever missed.
+_WINDOW_SLACK = 1e-9
+
+
+def _half_angle(reach: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Half-width of the bearings a point at distance ``reach`` from a point at ``dist`` from the
+    origin can have (``asin(reach / dist)``, widened by the slack); ``pi`` (every bearing) where
+    the disk of radius ``reach`` holds the origin."""
+    g = reach + _WINDOW_SLACK
+    every = g >= dist
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half = np.arcsin(np.where(every, 0.0, g / np.where(every, 1.0, dist))) + _WINDOW_SLACK
+    return np.where(every, np.pi, half)
+
+
+def _pairs_within_angle(theta_a: np.ndarray, half_a: np.ndarray, theta_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(ia, ib)``, grouped by ``ia`` in increasing order: every ``b`` whose bearing
+    ``theta_b`` (in ``[-pi, pi]``) lies within ``half_a[ia]`` of ``theta_a[ia]``, circularly; a
+    half-width of ``pi / 2`` or more takes every ``b``.
+
+    Lidar points are angularly ordered, so this replaces a KD-tree: every point within ``g`` of a
+    point at distance ``s > g`` from the origin lies within ``asin(g / s)`` of its bearing, and the
+    candidate pairs are a superset of the pairs within ``g`` (the caller tests the distances)."""
+    nb = len(theta_b)
+    if nb == 0 or len(theta_a) == 0:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    order = np.argsort(theta_b, kind="stable")
+    s = theta_b[order]
+    ext = np.concatenate([s - 2.0 * np.pi, s, s + 2.0 * np.pi])  # windows that wrap around +-pi
+    every = half_a >= 0.5 * np.pi  # a window this wide could meet a point twice: take all once
+    lo = np.where(every, nb, np.searchsorted(ext, theta_a - half_a, side="left"))
+    hi = np.where(every, 2 * nb, np.searchsorted(ext, theta_a + half_a, side="right"))
+    count = hi - lo
+    ia = np.repeat(np.arange(len(theta_a)), count)
+    pos = lo[ia] + np.arange(len(ia)) - np.repeat(np.cumsum(count) - count, count)
+    return ia, order[pos % nb]
+
+
+def _distances(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """Distances between the points ``(ax, ay)`` and ``(bx, by)`` (coordinate arrays: 1-D indexing is
+    far cheaper than rows of an ``(N, 2)`` array), with the arithmetic of
+    :class:`scipy.spatial.cKDTree`'s queries (``sqrt(dx * dx + dy * dy)``), to the bit."""
+    dx, dy = ax - bx, ay - by
+    return np.sqrt(dx * dx + dy * dy)
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,8 +217,10 @@ class ObstacleMemory:
         fresh = odom_pose.transform(pts)
         anchor, anchor_time = fresh.copy(), np.full(len(pts), scan_time)
         if len(self._P):
-            self._inherit(fresh, scan, anchor, anchor_time)
-            self._clear(scan, odom_pose, drift)
+            q = odom_pose.inverse().transform(self._P)  # the remembered points in the scan's body frame
+            theta_q = np.arctan2(q[:, 1], q[:, 0])
+            self._inherit(fresh, scan, anchor, anchor_time, q, theta_q)
+            self._clear(scan, drift, q, theta_q)
         self._anchor = np.vstack([self._anchor, anchor])
         self._anchor_time = np.concatenate([self._anchor_time, anchor_time])
         self._P = np.vstack([self._P, fresh])
@@ -182,15 +229,39 @@ class ObstacleMemory:
         self._range = np.concatenate([self._range, scan.hit_ranges])
         self.informed_time = scan_time
 
-    def _inherit(self, fresh: np.ndarray, scan: LidarScan, anchor: np.ndarray, anchor_time: np.ndarray) -> None:
-        """A fresh return within a beam gap (at its range) of a remembered point continues that
-        point's chain while it stays within ``static_drift`` of the chain's first sighting."""
+    def _inherit(
+        self,
+        fresh: np.ndarray,
+        scan: LidarScan,
+        anchor: np.ndarray,
+        anchor_time: np.ndarray,
+        q: np.ndarray,
+        theta_q: np.ndarray,
+    ) -> None:
+        """A fresh return within a beam gap (at its range) of a remembered point continues the
+        chain of its nearest remembered point while that stays within ``static_drift`` of the
+        chain's first sighting. ``q``, ``theta_q``: the remembered points in the scan's body frame
+        and their bearings (to find the candidates; distances are taken in the odometry frame)."""
         gap = self.beam_spacing * scan.hit_ranges + self.range_tolerance
-        d, i = cKDTree(self._P).query(fresh, distance_upper_bound=float(gap.max()) + 1e-9)
-        ok = np.isfinite(d)
-        ok[ok] &= (d[ok] <= gap[ok]) & (np.hypot(*(fresh[ok] - self._anchor[i[ok]]).T) <= self.static_drift)
-        anchor[ok] = self._anchor[i[ok]]
-        anchor_time[ok] = self._anchor_time[i[ok]]
+        px, py = scan.points[:, 0], scan.points[:, 1]
+        ia, ib = _pairs_within_angle(np.arctan2(py, px), _half_angle(gap, np.hypot(px, py)), theta_q)
+        fx, fy = fresh[:, 0], fresh[:, 1]
+        d = _distances(fx[ia], fy[ia], self._P[:, 0][ib], self._P[:, 1][ib])
+        close = d <= gap[ia]  # the nearest remembered point counts only within the gap
+        if not close.any():
+            return
+        ia, ib, d = ia[close], ib[close], d[close]
+        # Per fresh point (the pairs come grouped by it) the nearest, the lowest index on a tie.
+        head = np.concatenate([[True], ia[1:] != ia[:-1]])
+        starts = np.flatnonzero(head)
+        nearest = np.minimum.reduceat(d, starts)[np.cumsum(head) - 1]
+        ib = np.minimum.reduceat(np.where(d == nearest, ib, len(self._P)), starts)
+        ia = ia[starts]
+        ax, ay = self._anchor[:, 0], self._anchor[:, 1]
+        ok = np.hypot(fx[ia] - ax[ib], fy[ia] - ay[ib]) <= self.static_drift
+        ia, ib = ia[ok], ib[ok]
+        anchor[ia] = self._anchor[ib]
+        anchor_time[ia] = self._anchor_time[ib]
 
     def _expects_returns(self, odom_pose: Pose2D, scan_time: float) -> bool:
         if not len(self._P):
@@ -199,11 +270,12 @@ class ObstacleMemory:
         slack = self.mover_speed * (scan_time - self._time) + (self.drift - self._drift)
         return bool(np.any(np.hypot(q[:, 0], q[:, 1]) + slack < self.max_range))
 
-    def _clear(self, scan: LidarScan, odom_pose: Pose2D, drift: float) -> None:
-        q = odom_pose.inverse().transform(self._P)  # in the scan's body frame
+    def _clear(self, scan: LidarScan, drift: float, q: np.ndarray, theta_q: np.ndarray) -> None:
+        """Forget the remembered points (``q`` in the scan's body frame, bearings ``theta_q``) that
+        the scan sees again or sees through."""
         dist = np.hypot(q[:, 0], q[:, 1])
         n = len(self.beam_angles)
-        f = (np.arctan2(q[:, 1], q[:, 0]) - self.beam_angles[0]) / self.beam_spacing
+        f = (theta_q - self.beam_angles[0]) / self.beam_spacing
         k0 = np.floor(f).astype(int)
         k1 = k0 + 1
         if self.full_circle:
@@ -218,12 +290,13 @@ class ObstacleMemory:
         # Seen again: a fresh return next to it (within half the beam gap at that range, so that
         # its disk in the free region covers it), and both beams around it returned: a point whose
         # own beams dropped out is kept (it holds the surface between the sparse fresh returns).
-        near, _ = cKDTree(scan.points).query(q, distance_upper_bound=self._reach(dist, tol))
-        again = np.isfinite(near) & (near <= 0.5 * self.beam_spacing * dist + tol) & scan.hit[k0] & scan.hit[k1]
+        reach = 0.5 * self.beam_spacing * dist + tol
+        px, py = scan.points[:, 0], scan.points[:, 1]
+        ia, ib = _pairs_within_angle(theta_q, _half_angle(reach, dist), np.arctan2(py, px))
+        close = _distances(q[:, 0][ia], q[:, 1][ia], px[ib], py[ib]) <= reach[ia]
+        near = np.bincount(ia[close], minlength=len(q)) > 0
+        again = near & scan.hit[k0] & scan.hit[k1]
         self._keep(~(inside & (seen | again)))
-
-    def _reach(self, dist: np.ndarray, tol: np.ndarray) -> float:
-        return float(np.max(0.5 * self.beam_spacing * dist + tol)) + 1e-9
 
     def _keep(self, keep: np.ndarray) -> None:
         self._P, self._time, self._drift, self._range = (
