@@ -22,7 +22,7 @@ from sos_safety import ConfigError, InputError, Pose2D, Shape, se2_exp, se2_log
 from sos_safety.geometry import wrap_angle
 
 from .analytic_scene import AnalyticMoverBodies, AnalyticScene
-from .fault_injection import CommandPipeline, ScanStream, corrupt_scan, scale_segments
+from .fault_injection import CommandPipeline, PendingScan, ScanStream, corrupt_scan, scale_segments
 from .faults import Faults
 from .free_region import FreeRegion, FreeRegionExtractor
 from .global_planner import plan_route
@@ -688,10 +688,11 @@ class PlanarNavEnv(gym.Env):
             "reached": reached,
         }
 
-    def _step_observe(self, acted: dict):
-        """The second half of :meth:`step`: sense, plan, extract the free region, end the episode?"""
+    def _step_observe(self, acted: dict, scans_fused: bool = False):
+        """The second half of :meth:`step`: sense, plan, extract the free region, end the episode?
+        (``scans_fused``: the vector env has already fused this step's scans.)"""
         reached, onset, terms = acted["reached"], acted["onsets"][0], acted["terms"]
-        obs, info = self._sense(**acted)
+        obs, info = self._sense(**acted, scans_fused=scans_fused)
         terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
             self.render()
@@ -707,19 +708,34 @@ class PlanarNavEnv(gym.Env):
         return True
 
     def _receive_scans(self) -> None:
+        """Take the scan due now and fuse every scan that has arrived by now into the obstacle memory."""
+        self._fuse_scans(self._take_scans())
+
+    def _take_scans(self) -> list[PendingScan]:
         """Take the scan due now (from the true pose, the movers where they are now), corrupt it
-        as the faults say, and fuse every scan that has arrived by now into the obstacle memory."""
+        as the faults say, and return every scan that has arrived by now, oldest first (the
+        vector env fuses those of all its worlds in one batch, :func:`envs.obstacle_memory.add_scans`)."""
         if self._scans.due(self.time):
             if self._mover_bodies is not None:
                 self._mover_bodies.set_positions(self._movers.positions(self.time))
             scan = self._lidar.scan(self.pose, self.np_random)
             scan = corrupt_scan(scan, self.faults, self.np_random, self.lidar_range, self._prism_radius)
             self._scans.push(self.time, self.odom_pose, self._memory.drift, scan)
-        for pending in self._scans.deliver(self.time):
-            if not self.obstacle_memory:
-                self._memory.forget_points()  # single-scan perception: the newest scan alone
-            self._memory.add_scan(pending.scan, pending.odom_pose, pending.taken, pending.drift)
-            self._scan, self._scan_taken = pending.scan, pending.taken
+        return self._scans.deliver(self.time)
+
+    def _fuse_scans(self, pending: list[PendingScan]) -> None:
+        """Fuse the arrived scans into the obstacle memory, in order."""
+        for scan in pending:
+            self._before_fusing()
+            self._memory.add_scan(scan.scan, scan.odom_pose, scan.taken, scan.drift)
+            self._fused(scan)
+
+    def _before_fusing(self) -> None:
+        if not self.obstacle_memory:
+            self._memory.forget_points()  # single-scan perception: the newest scan alone
+
+    def _fused(self, scan: PendingScan) -> None:
+        self._scan, self._scan_taken = scan.scan, scan.taken
 
     def _update_odometry(self, start: Pose2D) -> None:
         """Integrate this step's measured motion into the believed pose (``odometry_noise``)."""
@@ -759,9 +775,11 @@ class PlanarNavEnv(gym.Env):
         terms: dict,
         t_collision: float,
         reached: bool | None = None,
+        scans_fused: bool = False,
     ):
         t0 = time.perf_counter()
-        self._receive_scans()
+        if not scans_fused:
+            self._receive_scans()
         fused = self._memory.query(self.odom_pose, self.time, self.time + self.command_time)
         t1 = time.perf_counter()
         if self.uses_planner:

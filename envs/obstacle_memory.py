@@ -55,6 +55,7 @@ obstacles stay below the declared speed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,10 +80,18 @@ def _half_angle(reach: np.ndarray, dist: np.ndarray) -> np.ndarray:
     return np.where(every, np.pi, half)
 
 
-def _pairs_within_angle(theta_a: np.ndarray, half_a: np.ndarray, theta_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``(ia, ib)``, grouped by ``ia`` in increasing order: every ``b`` whose bearing
-    ``theta_b`` (in ``[-pi, pi]``) lies within ``half_a[ia]`` of ``theta_a[ia]``, circularly; a
-    half-width of ``pi / 2`` or more takes every ``b``.
+def _pairs_within_angle(
+    theta_a: np.ndarray,
+    half_a: np.ndarray,
+    theta_b: np.ndarray,
+    world_a: np.ndarray | None = None,
+    world_b: np.ndarray | None = None,
+    n_worlds: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(ia, ib)``, grouped by ``ia`` in increasing order: every ``b`` of the same
+    world (``world_a``, ``world_b``: the world of each point, ``0 .. n_worlds - 1``; one world
+    without them) whose bearing ``theta_b`` (in ``[-pi, pi]``) lies within ``half_a[ia]`` of
+    ``theta_a[ia]``, circularly; a half-width of ``pi / 2`` or more takes every ``b`` of the world.
 
     Lidar points are angularly ordered, so this replaces a KD-tree: every point within ``g`` of a
     point at distance ``s > g`` from the origin lies within ``asin(g / s)`` of its bearing, and the
@@ -90,16 +99,35 @@ def _pairs_within_angle(theta_a: np.ndarray, half_a: np.ndarray, theta_b: np.nda
     nb = len(theta_b)
     if nb == 0 or len(theta_a) == 0:
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-    order = np.argsort(theta_b, kind="stable")
-    s = theta_b[order]
-    ext = np.concatenate([s - 2.0 * np.pi, s, s + 2.0 * np.pi])  # windows that wrap around +-pi
-    every = half_a >= 0.5 * np.pi  # a window this wide could meet a point twice: take all once
-    lo = np.where(every, nb, np.searchsorted(ext, theta_a - half_a, side="left"))
-    hi = np.where(every, 2 * nb, np.searchsorted(ext, theta_a + half_a, side="right"))
+    if world_a is None or world_b is None:
+        world_a, world_b = np.zeros(len(theta_a), dtype=int), np.zeros(nb, dtype=int)
+    # Each world's bearings on their own stretch of the line, 8 pi apart: with the copies one turn
+    # either side (windows that wrap around +-pi) no two worlds' stretches meet. The shift rounds
+    # by ~1e-13 rad, far below the windows' slack.
+    shift = 8.0 * np.pi
+    tb = theta_b + shift * world_b
+    per_world = np.bincount(world_b, minlength=n_worlds)
+    # Per world: the copies one turn down, the bearings, the copies one turn up (laid out world by
+    # world, so that the stable sort meets long sorted runs: scans come in beam order).
+    by_world = np.argsort(world_b, kind="stable")
+    start = np.cumsum(per_world) - per_world
+    turn = np.repeat(np.tile([-1, 0, 1], n_worlds), np.repeat(per_world, 3))
+    j = np.arange(3 * nb) - np.repeat(3 * start, 3 * per_world) - (turn + 1) * np.repeat(per_world, 3 * per_world)
+    src = by_world[np.repeat(start, 3 * per_world) + j]
+    ext = tb[src] + (2.0 * np.pi) * turn
+    order = np.argsort(ext, kind="stable")
+    s = ext[order]
+    order = src[order]
+    ta = theta_a + shift * world_a
+    # Where each world's own bearings (the middle third of its stretch) start in the sorted copies.
+    middle = (3 * (np.cumsum(per_world) - per_world) + per_world)[world_a]
+    every = half_a >= 0.5 * np.pi  # a window this wide could meet a point twice: take the world once
+    lo = np.where(every, middle, np.searchsorted(s, ta - half_a, side="left"))
+    hi = np.where(every, middle + per_world[world_a], np.searchsorted(s, ta + half_a, side="right"))
     count = hi - lo
     ia = np.repeat(np.arange(len(theta_a)), count)
     pos = lo[ia] + np.arange(len(ia)) - np.repeat(np.cumsum(count) - count, count)
-    return ia, order[pos % nb]
+    return ia, order[pos]
 
 
 def _distances(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
@@ -208,60 +236,7 @@ class ObstacleMemory:
     def add_scan(self, scan: LidarScan, odom_pose: Pose2D, scan_time: float, drift: float | None = None) -> None:
         """Fuse ``scan``, taken at ``scan_time`` from ``odom_pose`` (odometry frame), where the
         drift bound was ``drift`` (default: the current one)."""
-        drift = self.drift if drift is None else float(drift)
-        if not np.any(scan.hit):
-            if self.trust_empty_scans and not self._expects_returns(odom_pose, scan_time):
-                self.informed_time = scan_time
-            return
-        pts = scan.points
-        fresh = odom_pose.transform(pts)
-        anchor, anchor_time = fresh.copy(), np.full(len(pts), scan_time)
-        if len(self._P):
-            q = odom_pose.inverse().transform(self._P)  # the remembered points in the scan's body frame
-            theta_q = np.arctan2(q[:, 1], q[:, 0])
-            self._inherit(fresh, scan, anchor, anchor_time, q, theta_q)
-            self._clear(scan, drift, q, theta_q)
-        self._anchor = np.vstack([self._anchor, anchor])
-        self._anchor_time = np.concatenate([self._anchor_time, anchor_time])
-        self._P = np.vstack([self._P, fresh])
-        self._time = np.concatenate([self._time, np.full(len(pts), scan_time)])
-        self._drift = np.concatenate([self._drift, np.full(len(pts), drift)])
-        self._range = np.concatenate([self._range, scan.hit_ranges])
-        self.informed_time = scan_time
-
-    def _inherit(
-        self,
-        fresh: np.ndarray,
-        scan: LidarScan,
-        anchor: np.ndarray,
-        anchor_time: np.ndarray,
-        q: np.ndarray,
-        theta_q: np.ndarray,
-    ) -> None:
-        """A fresh return within a beam gap (at its range) of a remembered point continues the
-        chain of its nearest remembered point while that stays within ``static_drift`` of the
-        chain's first sighting. ``q``, ``theta_q``: the remembered points in the scan's body frame
-        and their bearings (to find the candidates; distances are taken in the odometry frame)."""
-        gap = self.beam_spacing * scan.hit_ranges + self.range_tolerance
-        px, py = scan.points[:, 0], scan.points[:, 1]
-        ia, ib = _pairs_within_angle(np.arctan2(py, px), _half_angle(gap, np.hypot(px, py)), theta_q)
-        fx, fy = fresh[:, 0], fresh[:, 1]
-        d = _distances(fx[ia], fy[ia], self._P[:, 0][ib], self._P[:, 1][ib])
-        close = d <= gap[ia]  # the nearest remembered point counts only within the gap
-        if not close.any():
-            return
-        ia, ib, d = ia[close], ib[close], d[close]
-        # Per fresh point (the pairs come grouped by it) the nearest, the lowest index on a tie.
-        head = np.concatenate([[True], ia[1:] != ia[:-1]])
-        starts = np.flatnonzero(head)
-        nearest = np.minimum.reduceat(d, starts)[np.cumsum(head) - 1]
-        ib = np.minimum.reduceat(np.where(d == nearest, ib, len(self._P)), starts)
-        ia = ia[starts]
-        ax, ay = self._anchor[:, 0], self._anchor[:, 1]
-        ok = np.hypot(fx[ia] - ax[ib], fy[ia] - ay[ib]) <= self.static_drift
-        ia, ib = ia[ok], ib[ok]
-        anchor[ia] = self._anchor[ib]
-        anchor_time[ia] = self._anchor_time[ib]
+        add_scans([self], [scan], [odom_pose], [scan_time], [drift])
 
     def _expects_returns(self, odom_pose: Pose2D, scan_time: float) -> bool:
         if not len(self._P):
@@ -269,34 +244,6 @@ class ObstacleMemory:
         q = odom_pose.inverse().transform(self._P)
         slack = self.mover_speed * (scan_time - self._time) + (self.drift - self._drift)
         return bool(np.any(np.hypot(q[:, 0], q[:, 1]) + slack < self.max_range))
-
-    def _clear(self, scan: LidarScan, drift: float, q: np.ndarray, theta_q: np.ndarray) -> None:
-        """Forget the remembered points (``q`` in the scan's body frame, bearings ``theta_q``) that
-        the scan sees again or sees through."""
-        dist = np.hypot(q[:, 0], q[:, 1])
-        n = len(self.beam_angles)
-        f = (theta_q - self.beam_angles[0]) / self.beam_spacing
-        k0 = np.floor(f).astype(int)
-        k1 = k0 + 1
-        if self.full_circle:
-            k0, k1, inside = k0 % n, k1 % n, np.ones(len(q), dtype=bool)
-        else:
-            inside = (k0 >= 0) & (k1 <= n - 1)
-            k0, k1 = np.clip(k0, 0, n - 1), np.clip(k1, 0, n - 1)
-        # The point may be this much nearer than the odometry says: drift since it was seen.
-        tol = self.range_tolerance + (drift - self._drift)
-        returned = scan.hit | self.trust_no_returns  # a no-return beam reads max_range
-        seen = returned[k0] & returned[k1] & (scan.ranges[k0] >= dist - tol) & (scan.ranges[k1] >= dist - tol)
-        # Seen again: a fresh return next to it (within half the beam gap at that range, so that
-        # its disk in the free region covers it), and both beams around it returned: a point whose
-        # own beams dropped out is kept (it holds the surface between the sparse fresh returns).
-        reach = 0.5 * self.beam_spacing * dist + tol
-        px, py = scan.points[:, 0], scan.points[:, 1]
-        ia, ib = _pairs_within_angle(theta_q, _half_angle(reach, dist), np.arctan2(py, px))
-        close = _distances(q[:, 0][ia], q[:, 1][ia], px[ib], py[ib]) <= reach[ia]
-        near = np.bincount(ia[close], minlength=len(q)) > 0
-        again = near & scan.hit[k0] & scan.hit[k1]
-        self._keep(~(inside & (seen | again)))
 
     def _keep(self, keep: np.ndarray) -> None:
         self._P, self._time, self._drift, self._range = (
@@ -329,3 +276,171 @@ class ObstacleMemory:
 
     def __len__(self) -> int:
         return len(self._P)
+
+
+def _inherit(
+    rules: ObstacleMemory,
+    fresh: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
+    theta_p: np.ndarray,
+    hit_ranges: np.ndarray,
+    P: np.ndarray,
+    theta_q: np.ndarray,
+    old_anchor: np.ndarray,
+    w_fresh: np.ndarray,
+    w_old: np.ndarray,
+    n_worlds: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The fresh returns (``fresh`` odometry frame, ``px, py`` and bearings ``theta_p`` in the scan's
+    body frame) that continue a chain: the nearest remembered point (``P`` odometry frame, bearings
+    ``theta_q`` in the scan frame) of the same world lies within a beam gap (at the return's range)
+    and within ``static_drift`` of its chain's first sighting ``old_anchor``. Returns the pairs
+    ``(fresh index, remembered index)``; the distances are taken in the odometry frame."""
+    gap = rules.beam_spacing * hit_ranges + rules.range_tolerance
+    ia, ib = _pairs_within_angle(theta_p, _half_angle(gap, np.hypot(px, py)), theta_q, w_fresh, w_old, n_worlds)
+    fx, fy = fresh[:, 0], fresh[:, 1]
+    d = _distances(fx[ia], fy[ia], P[:, 0][ib], P[:, 1][ib])
+    close = d <= gap[ia]  # the nearest remembered point counts only within the gap
+    if not close.any():
+        return ia[:0], ib[:0]
+    ia, ib, d = ia[close], ib[close], d[close]
+    # Per fresh point (the pairs come grouped by it) the nearest, the lowest index on a tie.
+    head = np.concatenate([[True], ia[1:] != ia[:-1]])
+    starts = np.flatnonzero(head)
+    nearest = np.minimum.reduceat(d, starts)[np.cumsum(head) - 1]
+    ib = np.minimum.reduceat(np.where(d == nearest, ib, len(P)), starts)
+    ia = ia[starts]
+    ok = np.hypot(fx[ia] - old_anchor[:, 0][ib], fy[ia] - old_anchor[:, 1][ib]) <= rules.static_drift
+    return ia[ok], ib[ok]
+
+
+def _clear(
+    rules: ObstacleMemory,
+    q: np.ndarray,
+    theta_q: np.ndarray,
+    w_old: np.ndarray,
+    old_drift: np.ndarray,
+    drift: np.ndarray,
+    ranges: np.ndarray,
+    hits: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
+    theta_p: np.ndarray,
+    w_fresh: np.ndarray,
+    n_worlds: int,
+) -> np.ndarray:
+    """Which remembered points (``q`` in their world's scan frame, bearings ``theta_q``, drift bound
+    ``old_drift`` when seen, ``drift`` at the scan) to keep: those the scan (``ranges``, ``hits``
+    ``(n_worlds, n_beams)``; returns ``px, py``) neither sees again nor sees through."""
+    dist = np.hypot(q[:, 0], q[:, 1])
+    n = len(rules.beam_angles)
+    f = (theta_q - rules.beam_angles[0]) / rules.beam_spacing
+    k0 = np.floor(f).astype(int)
+    k1 = k0 + 1
+    if rules.full_circle:
+        k0, k1, inside = k0 % n, k1 % n, np.ones(len(q), dtype=bool)
+    else:
+        inside = (k0 >= 0) & (k1 <= n - 1)
+        k0, k1 = np.clip(k0, 0, n - 1), np.clip(k1, 0, n - 1)
+    # The point may be this much nearer than the odometry says: drift since it was seen.
+    tol = rules.range_tolerance + (drift - old_drift)
+    returned = hits | rules.trust_no_returns  # a no-return beam reads max_range
+    r0, r1 = ranges[w_old, k0], ranges[w_old, k1]
+    seen = returned[w_old, k0] & returned[w_old, k1] & (r0 >= dist - tol) & (r1 >= dist - tol)
+    # Seen again: a fresh return next to it (within half the beam gap at that range, so that
+    # its disk in the free region covers it), and both beams around it returned: a point whose
+    # own beams dropped out is kept (it holds the surface between the sparse fresh returns).
+    reach = 0.5 * rules.beam_spacing * dist + tol
+    ia, ib = _pairs_within_angle(theta_q, _half_angle(reach, dist), theta_p, w_old, w_fresh, n_worlds)
+    close = _distances(q[:, 0][ia], q[:, 1][ia], px[ib], py[ib]) <= reach[ia]
+    near = np.bincount(ia[close], minlength=len(q)) > 0
+    again = near & hits[w_old, k0] & hits[w_old, k1]
+    return ~(inside & (seen | again))
+
+
+def _same_rules(memories: Sequence[ObstacleMemory]) -> bool:
+    """The memories fuse scans by the same rules and beams (one batch can serve them all)."""
+    first = memories[0]
+    key = (
+        first.beam_spacing, first.full_circle, first.range_tolerance, first.trust_no_returns, first.static_drift,
+    )  # fmt: skip
+    return all(
+        (m.beam_spacing, m.full_circle, m.range_tolerance, m.trust_no_returns, m.static_drift) == key
+        and np.array_equal(m.beam_angles, first.beam_angles)
+        for m in memories[1:]
+    )
+
+
+def add_scans(
+    memories: Sequence[ObstacleMemory],
+    scans: Sequence[LidarScan],
+    odom_poses: Sequence[Pose2D],
+    scan_times: Sequence[float],
+    drifts: Sequence[float | None],
+) -> None:
+    """``memories[i].add_scan(scans[i], odom_poses[i], scan_times[i], drifts[i])`` for every ``i``
+    (distinct memories), the neighbour searches and the clearing of all of them in one set of
+    numpy calls. Each memory ends exactly as its own ``add_scan`` leaves it: every number is
+    computed by the same operations on the same values, only laid end to end across memories
+    (the frame changes, matrix products whose rounding depends on the BLAS kernel, stay per memory).
+    """
+    if len({id(m) for m in memories}) != len(memories):
+        raise ValueError("add_scans needs distinct memories (fuse a memory's scans in order, one call each)")
+    if len(memories) > 1 and not _same_rules(memories):
+        for args in zip(memories, scans, odom_poses, scan_times, drifts, strict=True):
+            add_scans(*([a] for a in args))
+        return
+    batch = []
+    for mem, scan, pose, t, drift in zip(memories, scans, odom_poses, scan_times, drifts, strict=True):
+        drift = mem.drift if drift is None else float(drift)
+        if not np.any(scan.hit):
+            if mem.trust_empty_scans and not mem._expects_returns(pose, t):
+                mem.informed_time = t
+            continue
+        batch.append((mem, scan, pose, float(t), drift))
+    if not batch:
+        return
+    first = batch[0][0]
+    W = len(batch)
+    n_fresh = np.array([len(scan.points) for _, scan, _, _, _ in batch])
+    n_old = np.array([len(mem._P) for mem, _, _, _, _ in batch])
+    fresh = np.concatenate([pose.transform(scan.points) for _, scan, pose, _, _ in batch])
+    anchor = fresh.copy()
+    anchor_time = np.repeat([t for _, _, _, t, _ in batch], n_fresh)
+    keep = None
+    if n_old.any():
+        old = [mem for mem, _, _, _, _ in batch]
+        P = np.concatenate([m._P for m in old])
+        # The remembered points in each scan's body frame (where the beams are).
+        q = np.concatenate([pose.inverse().transform(m._P) for m, (_, _, pose, _, _) in zip(old, batch, strict=True)])
+        theta_q = np.arctan2(q[:, 1], q[:, 0])
+        w_old = np.repeat(np.arange(W), n_old)
+        w_fresh = np.repeat(np.arange(W), n_fresh)
+        pts = np.concatenate([scan.points for _, scan, _, _, _ in batch])
+        px, py = pts[:, 0], pts[:, 1]
+        theta_p = np.arctan2(py, px)
+        hit_ranges = np.concatenate([scan.hit_ranges for _, scan, _, _, _ in batch])
+        old_anchor = np.concatenate([m._anchor for m in old])
+        ia, ib = _inherit(first, fresh, px, py, theta_p, hit_ranges, P, theta_q, old_anchor, w_fresh, w_old, W)
+        if len(ia):
+            anchor[ia] = old_anchor[ib]
+            anchor_time[ia] = np.concatenate([m._anchor_time for m in old])[ib]
+        ranges = np.stack([scan.ranges for _, scan, _, _, _ in batch])
+        hits = np.stack([scan.hit for _, scan, _, _, _ in batch])
+        drift_now = np.array([d for _, _, _, _, d in batch])[w_old]
+        old_drift = np.concatenate([m._drift for m in old])
+        keep = _clear(first, q, theta_q, w_old, old_drift, drift_now, ranges, hits, px, py, theta_p, w_fresh, W)
+    o_fresh = np.cumsum(n_fresh) - n_fresh
+    o_old = np.cumsum(n_old) - n_old
+    for k, (mem, scan, _, t, drift) in enumerate(batch):
+        a, b = o_fresh[k], o_fresh[k] + n_fresh[k]
+        if n_old[k]:
+            mem._keep(keep[o_old[k] : o_old[k] + n_old[k]])
+        mem._anchor = np.vstack([mem._anchor, anchor[a:b]])
+        mem._anchor_time = np.concatenate([mem._anchor_time, anchor_time[a:b]])
+        mem._P = np.vstack([mem._P, fresh[a:b]])
+        mem._time = np.concatenate([mem._time, np.full(b - a, t)])
+        mem._drift = np.concatenate([mem._drift, np.full(b - a, drift)])
+        mem._range = np.concatenate([mem._range, scan.hit_ranges])
+        mem.informed_time = t

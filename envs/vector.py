@@ -3,10 +3,12 @@
 :class:`PlanarNavVectorEnv` steps ``N`` kinematic worlds. It runs the single env's own logic per
 world (so every option works: faults, movers, obstacle memory, the local planner) and batches
 what is the same computation in every world: each step it casts the lidar scans of all worlds
-due a scan in one numpy call (:func:`envs.raycast.cast_batch`) and the end-pose clearance of
-every contact check in another (:func:`envs.analytic_scene.prism_clearances`). The sub-envs use the
-closed-form backend (``physics="analytic"``, :mod:`envs.analytic_scene`) unless ``physics`` is
-given; with ``physics="bullet"`` each world keeps its PyBullet client and scans on its own.
+due a scan in one numpy call (:func:`envs.raycast.cast_batch`), the end-pose clearance of
+every contact check in another (:func:`envs.analytic_scene.prism_clearances`), and fuses the
+arrived scans into the worlds' obstacle memories in a third
+(:func:`envs.obstacle_memory.add_scans`). The sub-envs use the closed-form backend
+(``physics="analytic"``, :mod:`envs.analytic_scene`) unless ``physics`` is given; with
+``physics="bullet"`` each world keeps its PyBullet client and scans on its own.
 
 Semantics are :class:`gymnasium.vector.SyncVectorEnv`'s over ``gym.make`` of the same id and
 kwargs: ``reset(seed=s)`` seeds world ``i`` with ``s + i``; observations are stacked, infos are
@@ -33,6 +35,7 @@ from .base import PlanarNavEnv
 from .forest import ForestEnv
 from .lturn import LTurnEnv
 from .map_env import MapEnv
+from .obstacle_memory import add_scans
 from .raycast import AnalyticLidar, cast_batch
 
 logger = logging.getLogger(__name__)
@@ -184,12 +187,31 @@ class PlanarNavVectorEnv(VectorEnv):
                 ranges, hit = cast_batch([e._lidar for e in envs], [e.pose for e in envs])
                 for k, e in enumerate(envs):
                     e._lidar.prefetch(e.pose, ranges[k], hit[k])
+        self._fuse_scans(list(acted))
         for i, a in acted.items():
-            self._obs[i], rewards[i], terminated[i], _, out_infos[i] = self.envs[i]._step_observe(a)
+            self._obs[i], rewards[i], terminated[i], _, out_infos[i] = self.envs[i]._step_observe(a, scans_fused=True)
             self._elapsed[i] += 1
             truncated[i] = self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps
         self._autoreset = terminated | truncated
         return self._obs.copy(), rewards, terminated, truncated, batch_infos(out_infos, self.num_envs)
+
+    def _fuse_scans(self, worlds: list[int]) -> None:
+        """Take the due scans of ``worlds`` and fuse every arrived scan into its world's obstacle
+        memory: the ``k``-th arrived scans of all worlds in one batch (:func:`add_scans`), in order."""
+        pending = {i: self.envs[i]._take_scans() for i in worlds}
+        for k in range(max((len(p) for p in pending.values()), default=0)):
+            group = [(self.envs[i], p[k]) for i, p in pending.items() if len(p) > k]
+            for env, _ in group:
+                env._before_fusing()
+            add_scans(
+                [env._memory for env, _ in group],
+                [p.scan for _, p in group],
+                [p.odom_pose for _, p in group],
+                [p.taken for _, p in group],
+                [p.drift for _, p in group],
+            )
+            for env, p in group:
+                env._fused(p)
 
     def render(self):
         return tuple(env.render() for env in self.envs)

@@ -16,7 +16,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from envs.lidar import LidarScan
-from envs.obstacle_memory import ObstacleMemory, _half_angle, _pairs_within_angle
+from envs.obstacle_memory import ObstacleMemory, _half_angle, _pairs_within_angle, add_scans
 from envs.raycast import cast_rays
 from sos_safety import Pose2D, se2_exp
 
@@ -79,119 +79,158 @@ def _beams(n: int, fov: float) -> tuple[np.ndarray, float, bool]:
     return angles, fov / n if full else fov / (n - 1), full
 
 
-def _run(rng: np.random.Generator, *, n_beams: int, fov: float, steps: int, dropout: float, blackout: float,
-         noise: float, odometry_error: float, mover_speed: float, **kw) -> int:  # fmt: skip
-    """Step both memories through one random episode; returns how many points they inherited."""
-    angles, spacing, full = _beams(n_beams, fov)
-    args = dict(beam_angles=angles, beam_spacing=spacing, max_range=4.0, full_circle=full,
-                odometry_error=odometry_error, mover_speed=mover_speed, **kw)  # fmt: skip
-    fast, truth = ObstacleMemory(**args), KDTreeMemory(**args)
-    disks = np.column_stack([rng.uniform(-6, 6, (40, 2)), rng.uniform(0.05, 0.4, 40)])
-    disks = disks[np.hypot(disks[:, 0], disks[:, 1]) > disks[:, 2] + 0.6]  # the robot starts free
-    velocity = rng.normal(0, mover_speed, (len(disks), 2)) * (rng.random((len(disks), 1)) < 0.3)
-    true_pose = odom = Pose2D(0.0, 0.0, rng.uniform(-math.pi, math.pi))
-    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+class _Episode:
+    """A robot driving with odometry error through a random world of disks (some moving), scanned
+    with noise, beam dropout and lost scans."""
+
+    def __init__(self, rng, *, n_beams, fov, dropout, blackout, noise, odometry_error, mover_speed):
+        self.rng, self.n_beams, self.dropout, self.blackout, self.noise = rng, n_beams, dropout, blackout, noise
+        self.odometry_error = odometry_error
+        self.angles, self.spacing, self.full = _beams(n_beams, fov)
+        self.dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+        disks = np.column_stack([rng.uniform(-6, 6, (40, 2)), rng.uniform(0.05, 0.4, 40)])
+        self.disks = disks[np.hypot(disks[:, 0], disks[:, 1]) > disks[:, 2] + 0.6]  # the robot starts free
+        self.velocity = rng.normal(0, mover_speed, (len(self.disks), 2)) * (rng.random((len(self.disks), 1)) < 0.3)
+        self.true_pose = self.odom = Pose2D(0.0, 0.0, rng.uniform(-math.pi, math.pi))
+
+    def scan(self, t: float) -> LidarScan:
+        rng, n = self.rng, self.n_beams
+        now = self.disks.copy()
+        now[:, :2] += self.velocity * t
+        D = (self.dirs @ self.true_pose.rotation.T)[None]
+        ranges, hit = cast_rays(np.array([self.true_pose.translation]), D, 4.0, now[None],
+                                np.ones((1, len(now)), bool), np.zeros((1, 0, 5)), np.zeros((1, 0), bool))  # fmt: skip
+        ranges, hit = ranges[0], hit[0]
+        if self.noise:
+            ranges = np.where(hit, np.clip(ranges + rng.normal(0, self.noise, n), 0.0, 4.0), ranges)
+        hit &= rng.random(n) >= self.dropout
+        if rng.random() < self.blackout:
+            hit[:] = False
+        ranges = np.where(hit, ranges, 4.0)
+        return LidarScan(ranges, hit, self.angles, self.dirs[hit] * ranges[hit, None])
+
+    def drive(self) -> np.ndarray:
+        """One 20 ms step; returns the measured increment (it goes into the drift bound)."""
+        rng, e = self.rng, self.odometry_error
+        step = np.array([rng.uniform(0.0, 0.5), rng.uniform(-0.2, 0.2), rng.uniform(-1.0, 1.0)]) * 0.02
+        measured = step * (1.0 + rng.uniform(-e, e, 3))
+        self.true_pose = self.true_pose.compose(se2_exp(step, 1.0))
+        self.odom = self.odom.compose(se2_exp(measured, 1.0))
+        return measured
+
+
+def _run(rng: np.random.Generator, *, steps: int, n_worlds: int = 1, batched: bool = False, **case) -> int:
+    """Step the memories of ``n_worlds`` random episodes (each fused alone, or all in one
+    :func:`add_scans` call) beside the KD-tree memory; returns how many points inherited a chain."""
+    kw = {k: case.pop(k) for k in list(case) if k not in ("n_beams", "fov", "dropout", "blackout", "noise",
+                                                           "odometry_error", "mover_speed")}  # fmt: skip
+    episodes = [_Episode(rng, **case) for _ in range(n_worlds)]
+    e0 = episodes[0]
+    args = dict(beam_angles=e0.angles, beam_spacing=e0.spacing, max_range=4.0, full_circle=e0.full,
+                odometry_error=case["odometry_error"], mover_speed=case["mover_speed"], **kw)  # fmt: skip
+    fast = [ObstacleMemory(**args) for _ in episodes]
+    truth = [KDTreeMemory(**args) for _ in episodes]
     inherited = 0
     for k in range(steps):
         t = 0.02 * k
-        now = disks.copy()
-        now[:, :2] += velocity * t
-        R = true_pose.rotation
-        ranges, hit = cast_rays(np.array([true_pose.translation]), (dirs @ R.T)[None], 4.0, now[None],
-                                np.ones((1, len(now)), bool), np.zeros((1, 0, 5)), np.zeros((1, 0), bool))  # fmt: skip
-        ranges, hit = ranges[0], hit[0]
-        if noise:
-            ranges = np.where(hit, np.clip(ranges + rng.normal(0, noise, n_beams), 0.0, 4.0), ranges)
-        hit &= rng.random(n_beams) >= dropout
-        if rng.random() < blackout:
-            hit[:] = False
-        ranges = np.where(hit, ranges, 4.0)
-        scan = LidarScan(ranges, hit, angles, dirs[hit] * ranges[hit, None])
-        for mem in (fast, truth):
-            mem.add_scan(scan, odom, t)
-        if hit.any():  # fresh points (appended last) that continue an older chain
-            inherited += int(np.sum(truth._anchor_time[len(truth) - int(hit.sum()) :] < t))
-        for name in ("_P", "_time", "_drift", "_range", "_anchor", "_anchor_time"):
-            np.testing.assert_array_equal(getattr(fast, name), getattr(truth, name), err_msg=f"{name} step {k}")
-        assert fast.informed_time == truth.informed_time
-        qf, qt = fast.query(odom, t, t + 0.04), truth.query(odom, t, t + 0.04)
-        for name in ("points", "ranges", "inflation", "ages"):
-            np.testing.assert_array_equal(getattr(qf, name), getattr(qt, name), err_msg=f"query {name} step {k}")
-        assert (qf.unseen, qf.informed) == (qt.unseen, qt.informed)
-        # Drive on: a twist with odometry error (the measured one goes into the drift bound).
-        twist = np.array([rng.uniform(0.0, 0.5), rng.uniform(-0.2, 0.2), rng.uniform(-1.0, 1.0)])
-        step = twist * 0.02
-        measured = step * (1.0 + rng.uniform(-odometry_error, odometry_error, 3))
-        true_pose = true_pose.compose(se2_exp(step, 1.0))
-        odom = odom.compose(se2_exp(measured, 1.0))
-        for mem in (fast, truth):
-            mem.add_motion(measured)
+        scans = [ep.scan(t) for ep in episodes]
+        if batched:
+            add_scans(fast, scans, [ep.odom for ep in episodes], [t] * n_worlds, [None] * n_worlds)
+        else:
+            for mem, scan, ep in zip(fast, scans, episodes, strict=True):
+                mem.add_scan(scan, ep.odom, t)
+        for w, (f, tr, scan, ep) in enumerate(zip(fast, truth, scans, episodes, strict=True)):
+            tr.add_scan(scan, ep.odom, t)
+            n_hit = int(scan.hit.sum())
+            if n_hit:  # fresh points (appended last) that continue an older chain
+                inherited += int(np.sum(tr._anchor_time[len(tr) - n_hit :] < t))
+            for name in ("_P", "_time", "_drift", "_range", "_anchor", "_anchor_time"):
+                np.testing.assert_array_equal(getattr(f, name), getattr(tr, name), err_msg=f"{name} {k} {w}")
+            assert f.informed_time == tr.informed_time
+            qf, qt = f.query(ep.odom, t, t + 0.04), tr.query(ep.odom, t, t + 0.04)
+            for name in ("points", "ranges", "inflation", "ages"):
+                np.testing.assert_array_equal(getattr(qf, name), getattr(qt, name), err_msg=f"query {name} {k} {w}")
+            assert (qf.unseen, qf.informed) == (qt.unseen, qt.informed)
+            measured = ep.drive()
+            f.add_motion(measured)
+            tr.add_motion(measured)
     return inherited
 
 
-@pytest.mark.parametrize(
-    "case",
-    [
-        dict(n_beams=360, fov=2 * math.pi, dropout=0.0, blackout=0.0, noise=0.0, odometry_error=0.0, mover_speed=0.0),
-        dict(
-            n_beams=360,
-            fov=2 * math.pi,
-            dropout=0.2,
-            blackout=0.1,
-            noise=0.01,
-            odometry_error=0.03,
-            mover_speed=0.5,
-            trust_no_returns=False,
-            trust_empty_scans=False,
-        ),  # fmt: skip
-        dict(
-            n_beams=181,
-            fov=1.5 * math.pi,
-            dropout=0.05,
-            blackout=0.0,
-            noise=0.02,
-            odometry_error=0.0,
-            mover_speed=0.8,
-            range_tolerance=0.08,
-        ),  # fmt: skip
-        dict(
-            n_beams=64,
-            fov=math.pi,
-            dropout=0.0,
-            blackout=0.2,
-            noise=0.0,
-            odometry_error=0.05,
-            mover_speed=0.0,
-            static_drift=0.5,
-        ),  # fmt: skip
-    ],
-)
-def test_angular_windows_equal_the_kdtree_memory(case):
-    rng = np.random.default_rng(hash(tuple(sorted(case.items()))) % 2**32)
-    inherited = sum(_run(rng, steps=60, **case) for _ in range(3))
+CASES = [
+    dict(n_beams=360, fov=2 * math.pi, dropout=0.0, blackout=0.0, noise=0.0, odometry_error=0.0, mover_speed=0.0),
+    dict(
+        n_beams=360,
+        fov=2 * math.pi,
+        dropout=0.2,
+        blackout=0.1,
+        noise=0.01,
+        odometry_error=0.03,
+        mover_speed=0.5,
+        trust_no_returns=False,
+        trust_empty_scans=False,
+    ),  # fmt: skip
+    dict(
+        n_beams=181,
+        fov=1.5 * math.pi,
+        dropout=0.05,
+        blackout=0.0,
+        noise=0.02,
+        odometry_error=0.0,
+        mover_speed=0.8,
+        range_tolerance=0.08,
+    ),  # fmt: skip
+    dict(
+        n_beams=64,
+        fov=math.pi,
+        dropout=0.0,
+        blackout=0.2,
+        noise=0.0,
+        odometry_error=0.05,
+        mover_speed=0.0,
+        static_drift=0.5,
+    ),  # fmt: skip
+]
+
+
+@pytest.mark.parametrize("index", range(len(CASES)))
+def test_angular_windows_equal_the_kdtree_memory(index):
+    case = CASES[index]
+    rng = np.random.default_rng(index)
+    inherited = sum(_run(rng, steps=60, **dict(case)) for _ in range(3))
     assert inherited > 0  # the chains were exercised, not only the clearing
 
 
+@pytest.mark.parametrize("index", range(3))
+def test_batched_fusion_of_several_memories_equals_each_alone(index):
+    """:func:`add_scans` over four memories (worlds with lost scans and empty memories among them)
+    leaves each as the KD-tree memory fused alone."""
+    rng = np.random.default_rng(7 + index)
+    assert _run(rng, steps=40, n_worlds=4, batched=True, **dict(CASES[index])) > 0
+
+
 def test_pairs_within_angle_hold_every_close_pair():
-    """Every pair within the distance is a candidate (against brute force), and none repeats."""
+    """Every pair of the same world within the distance is a candidate (against brute force), no
+    pair repeats and none joins two worlds."""
     rng = np.random.default_rng(0)
-    for _ in range(200):
+    for trial in range(300):
+        n_worlds = 1 if trial < 100 else int(rng.integers(1, 6))
         a = rng.uniform(-3, 3, (rng.integers(0, 40), 2))
         b = rng.uniform(-3, 3, (rng.integers(0, 40), 2))
         if rng.random() < 0.3:  # points close to the origin: windows take every bearing
             a *= 0.05
+        wa, wb = rng.integers(0, n_worlds, len(a)), rng.integers(0, n_worlds, len(b))
         reach = rng.uniform(0.0, 1.0, len(a))
-        dist = np.hypot(a[:, 0], a[:, 1])
-        ia, ib = _pairs_within_angle(
-            np.arctan2(a[:, 1], a[:, 0]), _half_angle(reach, dist), np.arctan2(b[:, 1], b[:, 0])
-        )
+        half = _half_angle(reach, np.hypot(a[:, 0], a[:, 1]))
+        theta_a, theta_b = np.arctan2(a[:, 1], a[:, 0]), np.arctan2(b[:, 1], b[:, 0])
+        if n_worlds == 1:
+            ia, ib = _pairs_within_angle(theta_a, half, theta_b)
+        else:
+            ia, ib = _pairs_within_angle(theta_a, half, theta_b, wa, wb, n_worlds)
         pairs = set(zip(ia.tolist(), ib.tolist(), strict=True))
         assert len(pairs) == len(ia)
         assert np.all(np.diff(ia) >= 0)
-        d = (
-            np.hypot(*(a[:, None, :] - b[None, :, :]).transpose(2, 0, 1))
-            if len(a) and len(b)
-            else np.zeros((len(a), len(b)))
-        )
-        close = set(zip(*np.nonzero(d <= reach[:, None]), strict=True))
+        assert np.all(wa[ia] == wb[ib])
+        d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
+        close = set(zip(*np.nonzero((d <= reach[:, None]) & (wa[:, None] == wb[None, :])), strict=True))
         assert close <= pairs

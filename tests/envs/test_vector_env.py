@@ -139,6 +139,25 @@ def test_movers_faults_and_noise():
     _compare("SOSNav/Forest-v0", 2, 7, 40, **kw)
 
 
+def test_batched_fusion_with_lost_scans_low_scan_rate_and_no_memory(monkeypatch):
+    """Worlds whose scans are lost, late, sparse or spurious (and single-scan perception) are fused
+    in batches (:func:`envs.obstacle_memory.add_scans`) exactly as each single env fuses them."""
+    import envs.vector as vector_module
+
+    sizes = []
+    real = vector_module.add_scans
+
+    def counting(memories, *args):
+        sizes.append(len(memories))
+        return real(memories, *args)
+
+    monkeypatch.setattr(vector_module, "add_scans", counting)
+    faults = {"scan_blackout": 0.3, "beam_dropout": 0.3, "spurious_returns": 0.05, "scan_rate": 25.0}
+    _compare("SOSNav/Forest-v0", 3, 2, 40, faults={**faults, "scan_latency": 0.03}, **SMALL_FOREST)
+    assert max(sizes) == 3
+    _compare("SOSNav/Forest-v0", 2, 4, 30, faults=faults, obstacle_memory=False, **SMALL_FOREST)
+
+
 def test_bullet_physics_vector_env():
     vec = gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point", physics="bullet")
     try:
