@@ -88,13 +88,22 @@ def _sweep_polygon(V: np.ndarray, E: np.ndarray, d: np.ndarray, t: float) -> np.
 
     Edge ``k`` (from ``v_k`` to ``v_k+1``) moves by ``t d`` when its outward normal faces ``d``;
     each vertex contributes its copies at the ends of its two edges, joined by a segment along
-    ``d`` where the two edges disagree.
+    ``d`` where the two edges disagree. (A few vertices: plain floats, the same IEEE operations
+    as the array version, are several times cheaper than numpy calls here.)
     """
-    faces = (E[:, 1] * d[0] - E[:, 0] * d[1]) >= 0  # outward normal (E_y, -E_x) . d >= 0
-    before = np.concatenate([faces[-1:], faces[:-1]])  # edge k-1, which ends at v_k
-    pts = np.stack([V + (before * t)[:, None] * d, V + (faces * t)[:, None] * d], axis=1).reshape(-1, 2)
-    keep = np.stack([np.ones(len(V), dtype=bool), before != faces], axis=1).reshape(-1)
-    return pts[keep]
+    d0, d1 = float(d[0]), float(d[1])
+    t = float(t)
+    faces = [ey * d0 - ex * d1 >= 0 for ex, ey in E.tolist()]  # outward normal (E_y, -E_x) . d >= 0
+    out = []
+    before = faces[-1]  # edge k-1, which ends at v_k
+    for (vx, vy), face in zip(V.tolist(), faces, strict=True):
+        s = t if before else 0.0
+        out.append((vx + s * d0, vy + s * d1))
+        if before != face:
+            s = t if face else 0.0
+            out.append((vx + s * d0, vy + s * d1))
+        before = face
+    return np.array(out)
 
 
 def _sweep_interval(m: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -109,6 +118,15 @@ def _sweep_interval(m: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarra
         out = (m[:, parallel] < 0).any(axis=1)
         lo, hi = np.where(out, np.inf, lo), np.where(out, -np.inf, hi)
     return lo, hi
+
+
+def _all_columns(M: np.ndarray) -> np.ndarray:
+    """``M.all(axis=1)`` for a boolean ``(N, K)`` with few columns, as ``K - 1`` elementwise ands
+    (a reduction over a short axis costs several times more)."""
+    out = M[:, 0].copy()
+    for k in range(1, M.shape[1]):
+        out &= M[:, k]
+    return out
 
 
 def _project_to_polygon(P: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -267,23 +285,25 @@ class FreeRegionExtractor:
         S = _sweep_polygon(self.V, self._E, d, t) if t > 1e-9 else self.V
 
         # Bounding box aligned with d around S, its corners inside the lidar disk.
-        e = np.array([-d[1], d[0]])
-        box_dirs = np.stack([d, -d, e, -e])
+        d0, d1 = float(d[0]), float(d[1])
+        box_dirs = np.array([[d0, d1], [-d0, -d1], [-d1, d0], [d1, -d0]])  # d, -d, e, -e with e = d rotated
         h_S = (box_dirs @ S.T).max(axis=1)
         reach = np.hypot(max(h_S[0], h_S[1]), max(h_S[2], h_S[3]))
         grow = min(self.box_margin, max((self.max_range - 1e-3 - reach) / math.sqrt(2.0), 0.0))
         box_b = h_S + grow - unseen
 
         # Only disks that reach into the box matter.
-        inside_box = np.all(P @ box_dirs.T - (m_p + extra)[:, None] < box_b[None, :], axis=1)
+        inside_box = _all_columns(P @ box_dirs.T - (m_p + extra)[:, None] < box_b[None, :])
         P, m_p, extra = P[inside_box], m_p[inside_box], extra[inside_box]
-        in_F = np.all(P @ self.G.T <= self.h[None, :], axis=1)
-        P, m_p, extra = P[~in_F], m_p[~in_F], extra[~in_F]
+        in_F = _all_columns(P @ self.G.T <= self.h[None, :])
+        if in_F.any():
+            P, m_p, extra = P[~in_F], m_p[~in_F], extra[~in_F]
         faces_A, faces_b = [box_dirs], [box_b]
         if len(P):
             Q, dist = _project_to_polygon(P, S)
             touching = dist < 1e-9  # on the seed's boundary: no usable normal, treat as overlap
-            P, m_p, extra, Q, dist = P[~touching], m_p[~touching], extra[~touching], Q[~touching], dist[~touching]
+            if touching.any():
+                P, m_p, extra, Q, dist = P[~touching], m_p[~touching], extra[~touching], Q[~touching], dist[~touching]
         if len(P):
             N = (P - Q) / dist[:, None]
             proj = np.einsum("ij,ij->i", N, P)
@@ -301,17 +321,20 @@ class FreeRegionExtractor:
                 m_p = np.where(cut, np.minimum(m_p, max(c, self.noise_floor)), m_p)
             reach = m_p + extra  # each disk's full radius
             remaining = np.argsort(dist - reach)  # disks closest to the seed first
-            normals, offsets = [], []
+            chosen, offsets = [], []
+            # The face arithmetic on plain floats (the same IEEE operations as on numpy scalars).
+            proj_l, m_l, h_l, extra_l = proj.tolist(), m_p.tolist(), h_A.tolist(), extra.tolist()
             while remaining.size:
-                i = remaining[0]
-                n = N[i]
+                i = int(remaining[0])
                 # The margin never cuts the shape; the uncapped extra may (then extract() fails it).
-                off = max(proj[i] - m_p[i], h_A[i]) - extra[i]
-                normals.append(n)
+                off = max(proj_l[i] - m_l[i], h_l[i]) - extra_l[i]
+                chosen.append(i)
                 offsets.append(off)
                 rest = remaining[1:]
-                remaining = rest[P[rest] @ n - reach[rest] < off - 1e-12]  # drop disks beyond the face
-            faces_A.append(np.array(normals))
+                # Drop disks beyond the face (P[rest] as one contiguous block: the same product).
+                keep = np.take(P, rest, axis=0) @ N[i] - np.take(reach, rest) < off - 1e-12
+                remaining = rest[keep]
+            faces_A.append(N[chosen])
             faces_b.append(np.array(offsets))
         A = np.vstack(faces_A)
         b = np.concatenate(faces_b)
