@@ -91,19 +91,19 @@ def _ray_boxes(O: np.ndarray, D: np.ndarray, Bx: np.ndarray, valid: np.ndarray) 
     ox, oy = rx * c + ry * s, -rx * s + ry * c  # origin in the box frame, (W, N)
     dx = D[:, :, None, 0] * c[:, None, :] + D[:, :, None, 1] * s[:, None, :]  # (W, B, N)
     dy = -D[:, :, None, 0] * s[:, None, :] + D[:, :, None, 1] * c[:, None, :]
-    near = np.full(dx.shape, -np.inf)
-    far = np.full(dx.shape, np.inf)
+    near = far = None
     for o, d, h in ((ox, dx, Bx[:, :, 2]), (oy, dy, Bx[:, :, 3])):
         o3, h3 = o[:, None, :], h[:, None, :]
+        par = d == 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
             t1, t2 = (-h3 - o3) / d, (h3 - o3) / d
         lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-        # A ray parallel to the slab: inside it for all t, or never.
-        par = d == 0.0
-        in_slab = np.abs(o3) <= h3
-        lo = np.where(par, np.where(in_slab, -np.inf, np.inf), lo)
-        hi = np.where(par, np.where(in_slab, np.inf, -np.inf), hi)
-        near, far = np.maximum(near, lo), np.minimum(far, hi)
+        if par.any():  # a ray parallel to the slab: inside it for all t, or never
+            in_slab = np.abs(o3) <= h3
+            lo = np.where(par, np.where(in_slab, -np.inf, np.inf), lo)
+            hi = np.where(par, np.where(in_slab, np.inf, -np.inf), hi)
+        # The first slab's interval is the ray's (max(-inf, lo) is lo, NaN included).
+        near, far = (lo, hi) if near is None else (np.maximum(near, lo), np.minimum(far, hi))
     ok = valid[:, None, :] & (near <= far) & (far >= 0.0)
     t = np.where(ok, np.maximum(near, 0.0), np.inf)
     return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
@@ -210,10 +210,14 @@ def _nearby_disks(O, disks, valid, max_range):
 
 
 def _nearby_boxes(O, boxes, valid, max_range):
-    d = np.hypot(boxes[:, :, 0] - O[:, None, 0], boxes[:, :, 1] - O[:, None, 1]) - np.hypot(
-        boxes[:, :, 2], boxes[:, :, 3]
-    )
-    return _compact(boxes, valid & (d <= max_range))
+    """The boxes within ``max_range`` of the origins (distance from the origin to the rectangle,
+    with a slack far above its rounding): a box farther away returns no hit within range, so
+    leaving it out changes nothing. The forest's long boundary walls are mostly out of reach."""
+    c, s = np.cos(boxes[:, :, 4]), np.sin(boxes[:, :, 4])
+    rx, ry = O[:, None, 0] - boxes[:, :, 0], O[:, None, 1] - boxes[:, :, 1]
+    gx = np.maximum(np.abs(rx * c + ry * s) - boxes[:, :, 2], 0.0)
+    gy = np.maximum(np.abs(-rx * s + ry * c) - boxes[:, :, 3], 0.0)
+    return _compact(boxes, valid & (np.hypot(gx, gy) <= max_range + 1e-6))
 
 
 def _pad(rows: Sequence[np.ndarray], cols: int) -> tuple[np.ndarray, np.ndarray]:

@@ -356,3 +356,88 @@ def test_beam_culled_cast_equals_the_dense_cast(fov):
             )  # fmt: skip
             np.testing.assert_array_equal(got_r[i], want_r[0])
             np.testing.assert_array_equal(got_h[i], want_h[0])
+
+
+# The dense cast as it was before the beam culling and the box speed-ups (envs/raycast.py at
+# 30703ee, verbatim but for the names): every ray against every disk and every box.
+def _dense_disks(O: np.ndarray, D: np.ndarray, C: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``(W, B)`` nearest entry ``t >= 0`` of the rays ``O[w] + t D[w, b]`` into the disks
+    ``C[w, k] = (x, y, r)`` where ``valid[w, k]``; ``inf`` without a hit."""
+    mx = O[:, None, 0] - C[:, :, 0]  # (W, N)
+    my = O[:, None, 1] - C[:, :, 1]
+    r = C[:, :, 2]
+    q = mx * mx + my * my - r * r
+    b = D[:, :, None, 0] * mx[:, None, :] + D[:, :, None, 1] * my[:, None, :]  # (W, B, N)
+    disc = b * b - q[:, None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        root = np.sqrt(disc)
+        t = q[:, None, :] / (root - b)  # = -b - root, without cancellation
+    inside = q <= 0.0
+    t = np.where(inside[:, None, :], 0.0, t)
+    ok = valid[:, None, :] & (inside[:, None, :] | ((disc >= 0.0) & (b < 0.0)))
+    t = np.where(ok, t, np.inf)
+    return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
+
+
+def _dense_boxes(O: np.ndarray, D: np.ndarray, Bx: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``(W, B)`` nearest entry ``t >= 0`` into the oriented boxes ``Bx[w, k] = (x, y, hx, hy,
+    yaw)`` where ``valid[w, k]`` (slab method in each box's frame); ``inf`` without a hit."""
+    c, s = np.cos(Bx[:, :, 4]), np.sin(Bx[:, :, 4])
+    rx, ry = O[:, None, 0] - Bx[:, :, 0], O[:, None, 1] - Bx[:, :, 1]
+    ox, oy = rx * c + ry * s, -rx * s + ry * c  # origin in the box frame, (W, N)
+    dx = D[:, :, None, 0] * c[:, None, :] + D[:, :, None, 1] * s[:, None, :]  # (W, B, N)
+    dy = -D[:, :, None, 0] * s[:, None, :] + D[:, :, None, 1] * c[:, None, :]
+    near = np.full(dx.shape, -np.inf)
+    far = np.full(dx.shape, np.inf)
+    for o, d, h in ((ox, dx, Bx[:, :, 2]), (oy, dy, Bx[:, :, 3])):
+        o3, h3 = o[:, None, :], h[:, None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-h3 - o3) / d, (h3 - o3) / d
+        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+        # A ray parallel to the slab: inside it for all t, or never.
+        par = d == 0.0
+        in_slab = np.abs(o3) <= h3
+        lo = np.where(par, np.where(in_slab, -np.inf, np.inf), lo)
+        hi = np.where(par, np.where(in_slab, np.inf, -np.inf), hi)
+        near, far = np.maximum(near, lo), np.minimum(far, hi)
+    ok = valid[:, None, :] & (near <= far) & (far >= 0.0)
+    t = np.where(ok, np.maximum(near, 0.0), np.inf)
+    return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
+
+
+def hit_count(t: np.ndarray, max_range: float) -> int:
+    return int(np.sum(t <= max_range))
+
+
+def test_batched_cast_equals_the_earlier_dense_cast():
+    """cast_batch (disks culled by beam, boxes out of reach dropped, the slab test's shortcuts)
+    equals the earlier dense cast bit for bit: random worlds with long thin walls around them
+    (the forest's boundary), poses inside and near the walls, several lidars per batch."""
+    rng = np.random.default_rng(5)
+    hits = misses = 0
+    for _ in range(30):
+        lidars, poses = [], []
+        n_beams, max_range = int(rng.integers(3, 400)), float(rng.uniform(1, 8))
+        for _ in range(int(rng.integers(1, 5))):
+            base = _yawed_world(rng)
+            walls = np.array([[5, -0.1, 6, 0.1, 0], [5, 10.1, 6, 0.1, 0], [-0.1, 5, 0.1, 6, 0], [10.1, 5, 0.1, 6, 0]])
+            world = WorldMap(base.bounds, base.circles, np.vstack([base.boxes, walls]))
+            lidar = AnalyticLidar(n_beams=n_beams, max_range=max_range)
+            lidar.set_world(world)
+            lidar.set_movers(rng.uniform(0, 10, (int(rng.integers(0, 4)), 2)), 0.3, MOVER_HEIGHT)
+            lidars.append(lidar)
+            poses.append(Pose2D(*rng.uniform([-0.5, -0.5, -math.pi], [10.5, 10.5, math.pi])))
+        got_r, got_h = cast_batch(lidars, poses)
+        for i, (li, pose) in enumerate(zip(lidars, poses, strict=True)):
+            O, D = pose.translation[None], li.ray_directions(pose)[None]
+            disks, boxes = li.disks[None], li.boxes[None]
+            t = np.minimum(
+                _dense_disks(O, D, disks, np.ones(disks.shape[:2], bool)),
+                _dense_boxes(O, D, boxes, np.ones(boxes.shape[:2], bool)),
+            )[0]
+            hits += hit_count(t, max_range)
+            misses += len(t) - hit_count(t, max_range)
+            hit = t <= max_range
+            np.testing.assert_array_equal(got_h[i], hit)
+            np.testing.assert_array_equal(got_r[i], np.where(hit, t, max_range))
+    assert hits > 0 and misses > 0
