@@ -51,7 +51,11 @@ def batch_infos(infos: Sequence[dict | None], n: int) -> dict:
         for k in info or {}:
             keys.setdefault(k, None)
     out: dict = {}
+    full = all(info is not None for info in infos)
     for key in keys:
+        if full and all(key in info for info in infos):
+            out[key], out["_" + key] = _batch_full([info[key] for info in infos], n), np.ones(n, dtype=bool)
+            continue
         have = np.array([info is not None and key in info for info in infos])
         values = [info[key] if h else None for info, h in zip(infos, have, strict=True)]
         present = [v for v, h in zip(values, have, strict=True) if h]
@@ -74,6 +78,28 @@ def batch_infos(infos: Sequence[dict | None], n: int) -> dict:
                 array[i] = values[i]
         out[key], out["_" + key] = array, have
     return out
+
+
+def _batch_full(values: list, n: int) -> Any:
+    """One key that every world's info has: :func:`batch_infos`' array for it, built in one call
+    where the values are all numbers of one type or equal-shaped arrays."""
+    sample = values[0]
+    kind = type(sample)
+    if isinstance(sample, dict):
+        return batch_infos(values, n)
+    if (kind in (int, float, bool) or isinstance(sample, np.number)) and all(type(v) is kind for v in values):
+        return np.array(values, dtype=kind)
+    if isinstance(sample, np.ndarray) and all(
+        isinstance(v, np.ndarray) and v.shape == sample.shape and v.dtype == sample.dtype for v in values
+    ):
+        return np.stack(values)
+    if kind in (int, float, bool) or isinstance(sample, np.number):  # mixed number types: cast as assigned
+        array = np.zeros(n, dtype=kind)
+    else:
+        array = np.full(n, None, dtype=object)
+    for i, v in enumerate(values):
+        array[i] = v
+    return array
 
 
 class PlanarNavVectorEnv(VectorEnv):

@@ -8,7 +8,8 @@ observation, reward, flag and info must be *equal* (no tolerance).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -18,7 +19,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 import envs  # noqa: F401
 from envs import OccupancyMap
 from envs.analytic_scene import AnalyticScene
-from envs.vector import PlanarNavVectorEnv
+from envs.vector import PlanarNavVectorEnv, batch_infos
 from sos_safety import ConfigError, InputError, Polytope, Pose2D
 
 SMALL_FOREST = {"length": 12.0, "width": 5.0}
@@ -209,3 +210,96 @@ def test_bad_vector_arguments():
         assert [e.pose for e in vec.envs] == before  # no world moved
     finally:
         vec.close()
+
+
+def _batch_infos_before(infos: Sequence[dict | None], n: int) -> dict:
+    """envs.vector.batch_infos as it was at 30703ee, verbatim but for its name (the truth)."""
+    keys: dict[str, None] = {}
+    for info in infos:
+        for k in info or {}:
+            keys.setdefault(k, None)
+    out: dict = {}
+    for key in keys:
+        have = np.array([info is not None and key in info for info in infos])
+        values = [info[key] if h else None for info, h in zip(infos, have, strict=True)]
+        present = [v for v, h in zip(values, have, strict=True) if h]
+        sample = next(v for v, h in zip(values, have, strict=True) if h)
+        if isinstance(sample, dict):
+            array: Any = _batch_infos_before([v if h else None for v, h in zip(values, have, strict=True)], n)
+        elif type(sample) in (int, float, bool) or isinstance(sample, np.number):
+            array = np.zeros(n, dtype=type(sample))
+            for i in np.flatnonzero(have):
+                array[i] = values[i]
+        elif isinstance(sample, np.ndarray) and all(
+            isinstance(v, np.ndarray) and v.shape == sample.shape and v.dtype == sample.dtype for v in present
+        ):
+            array = np.zeros((n, *sample.shape), dtype=sample.dtype)
+            for i in np.flatnonzero(have):
+                array[i] = values[i]
+        else:
+            array = np.full(n, None, dtype=object)
+            for i in np.flatnonzero(have):
+                array[i] = values[i]
+        out[key], out["_" + key] = array, have
+    return out
+
+
+def _same_batch(a, b, where=""):
+    assert type(a) is type(b), where
+    if isinstance(a, dict):
+        assert list(a) == list(b), where
+        for k in a:
+            _same_batch(a[k], b[k], f"{where}.{k}")
+    else:
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        if a.dtype == object:
+            for x, y in zip(a, b, strict=True):
+                assert x is y, where
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=where)
+
+
+def test_batch_infos_equals_the_earlier_batching():
+    """Random infos (numbers of several types, mixed types under one key, equal and unequal
+    arrays, objects, nested dicts, keys and worlds missing): the same arrays, dtypes and masks."""
+    rng = np.random.default_rng(0)
+    pool = [
+        lambda: int(rng.integers(-5, 5)),
+        lambda: float(rng.normal()),
+        lambda: bool(rng.random() < 0.5),
+        lambda: np.float32(rng.normal()),
+        lambda: np.bool_(rng.random() < 0.5),
+        lambda: rng.normal(size=3),
+        lambda: rng.normal(size=int(rng.integers(1, 4))),
+        lambda: Pose2D(0.0, 1.0, 2.0),
+        lambda: {"a": float(rng.normal()), "b": int(rng.integers(3))},
+    ]
+    compared = 0
+    for trial in range(300):
+        n = int(rng.integers(1, 6))
+        makers = {}
+        for j in range(6):
+            usual, other = (int(rng.integers(len(pool))) for _ in range(2))
+            # A key holds dicts in every world or in none (as the envs' infos do).
+            makers[f"k{j}"] = (pool[usual], pool[usual if len(pool) - 1 in (usual, other) else other])
+        infos = []
+        for _ in range(n):
+            if trial % 3 == 0 and rng.random() < 0.2:
+                infos.append(None)
+                continue
+            info = {}
+            for key, (usual, other) in makers.items():
+                if trial % 2 == 0 or rng.random() < 0.9:  # every world has every key half the time
+                    info[key] = (other if rng.random() < 0.1 else usual)()
+            infos.append(info)
+        if all(info is None for info in infos):
+            continue
+        try:
+            want = _batch_infos_before(infos, n)
+        except (ValueError, TypeError) as refused:  # e.g. an array where the first world had a number
+            with pytest.raises(type(refused)):
+                batch_infos(infos, n)
+            continue
+        _same_batch(batch_infos(infos, n), want, f"trial {trial}")
+        compared += 1
+    assert compared > 200
