@@ -408,39 +408,47 @@ def add_scans(
     fresh = np.concatenate([pose.transform(scan.points) for _, scan, pose, _, _ in batch])
     anchor = fresh.copy()
     anchor_time = np.repeat([t for _, _, _, t, _ in batch], n_fresh)
-    keep = None
+    pts = np.concatenate([scan.points for _, scan, _, _, _ in batch])
+    hit_ranges = np.concatenate([scan.hit_ranges for _, scan, _, _, _ in batch])
+    old = [mem for mem, _, _, _, _ in batch]
     if n_old.any():
-        old = [mem for mem, _, _, _, _ in batch]
         P = np.concatenate([m._P for m in old])
         # The remembered points in each scan's body frame (where the beams are).
         q = np.concatenate([pose.inverse().transform(m._P) for m, (_, _, pose, _, _) in zip(old, batch, strict=True)])
         theta_q = np.arctan2(q[:, 1], q[:, 0])
         w_old = np.repeat(np.arange(W), n_old)
         w_fresh = np.repeat(np.arange(W), n_fresh)
-        pts = np.concatenate([scan.points for _, scan, _, _, _ in batch])
         px, py = pts[:, 0], pts[:, 1]
         theta_p = np.arctan2(py, px)
-        hit_ranges = np.concatenate([scan.hit_ranges for _, scan, _, _, _ in batch])
         old_anchor = np.concatenate([m._anchor for m in old])
+        old_anchor_time = np.concatenate([m._anchor_time for m in old])
         ia, ib = _inherit(first, fresh, px, py, theta_p, hit_ranges, P, theta_q, old_anchor, w_fresh, w_old, W)
         if len(ia):
             anchor[ia] = old_anchor[ib]
-            anchor_time[ia] = np.concatenate([m._anchor_time for m in old])[ib]
+            anchor_time[ia] = old_anchor_time[ib]
         ranges = np.stack([scan.ranges for _, scan, _, _, _ in batch])
         hits = np.stack([scan.hit for _, scan, _, _, _ in batch])
         drift_now = np.array([d for _, _, _, _, d in batch])[w_old]
         old_drift = np.concatenate([m._drift for m in old])
         keep = _clear(first, q, theta_q, w_old, old_drift, drift_now, ranges, hits, px, py, theta_p, w_fresh, W)
-    o_fresh = np.cumsum(n_fresh) - n_fresh
-    o_old = np.cumsum(n_old) - n_old
-    for k, (mem, scan, _, t, drift) in enumerate(batch):
+        # What every memory keeps, in one selection per field (then each memory's slice).
+        kept = (
+            P[keep], np.concatenate([m._time for m in old])[keep], old_drift[keep],
+            np.concatenate([m._range for m in old])[keep], old_anchor[keep], old_anchor_time[keep],
+        )  # fmt: skip
+        n_kept = np.bincount(w_old[keep], minlength=W)
+    else:
+        empty, empty_xy = np.zeros(0), np.zeros((0, 2))  # every memory is empty
+        kept = (empty_xy, empty, empty, empty, empty_xy, empty)
+        n_kept = np.zeros(W, dtype=int)
+    fresh_time = np.repeat([t for _, _, _, t, _ in batch], n_fresh)
+    fresh_drift = np.repeat([d for _, _, _, _, d in batch], n_fresh)
+    added = (fresh, fresh_time, fresh_drift, hit_ranges, anchor, anchor_time)
+    o_fresh, o_kept = np.cumsum(n_fresh) - n_fresh, np.cumsum(n_kept) - n_kept
+    for k, mem in enumerate(old):
         a, b = o_fresh[k], o_fresh[k] + n_fresh[k]
-        if n_old[k]:
-            mem._keep(keep[o_old[k] : o_old[k] + n_old[k]])
-        mem._anchor = np.vstack([mem._anchor, anchor[a:b]])
-        mem._anchor_time = np.concatenate([mem._anchor_time, anchor_time[a:b]])
-        mem._P = np.vstack([mem._P, fresh[a:b]])
-        mem._time = np.concatenate([mem._time, np.full(b - a, t)])
-        mem._drift = np.concatenate([mem._drift, np.full(b - a, drift)])
-        mem._range = np.concatenate([mem._range, scan.hit_ranges])
-        mem.informed_time = t
+        c, e = o_kept[k], o_kept[k] + n_kept[k]
+        mem._P, mem._time, mem._drift, mem._range, mem._anchor, mem._anchor_time = (
+            np.concatenate([was[c:e], new[a:b]]) for was, new in zip(kept, added, strict=True)
+        )
+        mem.informed_time = batch[k][3]
