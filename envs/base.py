@@ -29,7 +29,7 @@ from .global_planner import plan_route
 from .lidar import Lidar, LidarScan
 from .local_planner import LocalPlanner
 from .movers import MoverBodies, Movers, polygon_circle_distance
-from .obstacle_memory import ObstacleMemory
+from .obstacle_memory import FusedPoints, ObstacleMemory
 from .options import check_number
 from .raycast import AnalyticLidar
 from .rendering import TopDownRenderer
@@ -688,11 +688,11 @@ class PlanarNavEnv(gym.Env):
             "reached": reached,
         }
 
-    def _step_observe(self, acted: dict, scans_fused: bool = False):
+    def _step_observe(self, acted: dict, fused: FusedPoints | None = None):
         """The second half of :meth:`step`: sense, plan, extract the free region, end the episode?
-        (``scans_fused``: the vector env has already fused this step's scans.)"""
+        (``fused``: this step's scans fused and the memory queried already, by the vector env.)"""
         reached, onset, terms = acted["reached"], acted["onsets"][0], acted["terms"]
-        obs, info = self._sense(**acted, scans_fused=scans_fused)
+        obs, info = self._sense(**acted, fused=fused)
         terminated = reached or (self.terminate_on_collision and onset) or self._failed()
         if self.render_mode == "human":
             self.render()
@@ -729,6 +729,11 @@ class PlanarNavEnv(gym.Env):
             self._before_fusing()
             self._memory.add_scan(scan.scan, scan.odom_pose, scan.taken, scan.drift)
             self._fused(scan)
+
+    def _query_args(self) -> tuple[Pose2D, float, float]:
+        """What the obstacle memory is queried with: the believed pose, now, and the end of the
+        command being chosen."""
+        return self.odom_pose, self.time, self.time + self.command_time
 
     def _before_fusing(self) -> None:
         if not self.obstacle_memory:
@@ -775,12 +780,12 @@ class PlanarNavEnv(gym.Env):
         terms: dict,
         t_collision: float,
         reached: bool | None = None,
-        scans_fused: bool = False,
+        fused: FusedPoints | None = None,
     ):
         t0 = time.perf_counter()
-        if not scans_fused:
+        if fused is None:
             self._receive_scans()
-        fused = self._memory.query(self.odom_pose, self.time, self.time + self.command_time)
+            fused = self._memory.query(*self._query_args())
         t1 = time.perf_counter()
         if self.uses_planner:
             local = self._planner.update(self.odom_pose, self.odom_pose.transform(fused.points), self._progress)

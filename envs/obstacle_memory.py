@@ -259,20 +259,7 @@ class ObstacleMemory:
         """The fused points in the body frame of ``odom_pose`` at time ``now``, each with the
         room it needs until ``t_end`` (the end of the command being chosen). Old and far points
         are dropped here."""
-        age = now - self._time
-        keep = age <= self.max_age + 1e-9
-        moving = now - self._anchor_time < self.static_after - 1e-9
-        if self.mover_speed > 0.0:
-            keep &= ~moving | (self.mover_speed * (t_end - self._time) <= self.max_inflation)
-        q = odom_pose.inverse().transform(self._P)
-        keep &= np.hypot(q[:, 0], q[:, 1]) <= self.keep_radius
-        if not np.all(keep):
-            self._keep(keep)
-            q, age, moving = q[keep], age[keep], moving[keep]
-        inflation = (self.drift - self._drift) + np.where(moving, self.mover_speed * (t_end - self._time), 0.0)
-        informed = self.informed_time is not None
-        unseen = self.mover_speed * (t_end - self.informed_time) if informed else math.inf
-        return FusedPoints(q, self._range.copy(), inflation, unseen, informed, age)
+        return query_batch([self], [odom_pose], [now], [t_end])[0]
 
     def __len__(self) -> int:
         return len(self._P)
@@ -452,3 +439,58 @@ def add_scans(
             np.concatenate([was[c:e], new[a:b]]) for was, new in zip(kept, added, strict=True)
         )
         mem.informed_time = batch[k][3]
+
+
+def query_batch(
+    memories: Sequence[ObstacleMemory],
+    odom_poses: Sequence[Pose2D],
+    nows: Sequence[float],
+    t_ends: Sequence[float],
+) -> list[FusedPoints]:
+    """``[memories[i].query(odom_poses[i], nows[i], t_ends[i])]`` (distinct memories), the ageing,
+    the reach test and the inflations of all of them in one set of numpy calls; each result and
+    each memory as its own ``query`` leaves them (the same operations on the same values)."""
+    if len(memories) > 1:
+        first = memories[0]
+        key = (first.max_age, first.static_after, first.mover_speed, first.max_inflation, first.keep_radius)
+        rules = [(m.max_age, m.static_after, m.mover_speed, m.max_inflation, m.keep_radius) for m in memories]
+        if any(r != key for r in rules) or len({id(m) for m in memories}) != len(memories):
+            return [
+                query_batch([m], [p], [n], [t])[0]
+                for m, p, n, t in zip(memories, odom_poses, nows, t_ends, strict=True)
+            ]
+    first = memories[0]
+    counts = np.array([len(m._P) for m in memories])
+    now = np.repeat(np.asarray(nows, dtype=float), counts)
+    t_end = np.repeat(np.asarray(t_ends, dtype=float), counts)
+    seen = np.concatenate([m._time for m in memories])
+    age = now - seen
+    keep = age <= first.max_age + 1e-9
+    moving = now - np.concatenate([m._anchor_time for m in memories]) < first.static_after - 1e-9
+    if first.mover_speed > 0.0:
+        keep &= ~moving | (first.mover_speed * (t_end - seen) <= first.max_inflation)
+    q = np.concatenate([pose.inverse().transform(m._P) for m, pose in zip(memories, odom_poses, strict=True)])
+    keep &= np.hypot(q[:, 0], q[:, 1]) <= first.keep_radius
+    drift = np.repeat([m.drift for m in memories], counts)
+    inflation = (drift - np.concatenate([m._drift for m in memories])) + np.where(
+        moving, first.mover_speed * (t_end - seen), 0.0
+    )
+    everything = bool(keep.all())
+    if not everything:
+        q, age, inflation = q[keep], age[keep], inflation[keep]
+    ranges = np.concatenate([m._range for m in memories])
+    ranges = ranges if everything else ranges[keep]
+    kept = (
+        counts if everything else np.bincount(np.repeat(np.arange(len(memories)), counts)[keep], minlength=len(counts))
+    )
+    out = []
+    start = start_all = 0
+    for m, n_all, n, t_e in zip(memories, counts, kept, t_ends, strict=True):
+        if n != n_all:
+            m._keep(keep[start_all : start_all + n_all])
+        sl = slice(start, start + n)
+        informed = m.informed_time is not None
+        unseen = m.mover_speed * (t_e - m.informed_time) if informed else math.inf
+        out.append(FusedPoints(q[sl], ranges[sl], inflation[sl], unseen, informed, age[sl]))
+        start, start_all = start + n, start_all + n_all
+    return out

@@ -5,10 +5,11 @@ world (so every option works: faults, movers, obstacle memory, the local planner
 what is the same computation in every world: each step it casts the lidar scans of all worlds
 due a scan in one numpy call (:func:`envs.raycast.cast_batch`), the end-pose clearance of
 every contact check in another (:func:`envs.analytic_scene.prism_clearances`), and fuses the
-arrived scans into the worlds' obstacle memories in a third
-(:func:`envs.obstacle_memory.add_scans`). The sub-envs use the closed-form backend
-(``physics="analytic"``, :mod:`envs.analytic_scene`) unless ``physics`` is given; with
-``physics="bullet"`` each world keeps its PyBullet client and scans on its own.
+arrived scans into the worlds' obstacle memories and queries them in two more
+(:func:`envs.obstacle_memory.add_scans`, :func:`envs.obstacle_memory.query_batch`). The sub-envs
+use the closed-form backend (``physics="analytic"``, :mod:`envs.analytic_scene`) unless
+``physics`` is given; with ``physics="bullet"`` each world keeps its PyBullet client and scans
+on its own.
 
 Semantics are :class:`gymnasium.vector.SyncVectorEnv`'s over ``gym.make`` of the same id and
 kwargs: ``reset(seed=s)`` seeds world ``i`` with ``s + i``; observations are stacked, infos are
@@ -35,7 +36,7 @@ from .base import PlanarNavEnv
 from .forest import ForestEnv
 from .lturn import LTurnEnv
 from .map_env import MapEnv
-from .obstacle_memory import add_scans
+from .obstacle_memory import add_scans, query_batch
 from .raycast import AnalyticLidar, cast_batch
 
 logger = logging.getLogger(__name__)
@@ -214,8 +215,12 @@ class PlanarNavVectorEnv(VectorEnv):
                 for k, e in enumerate(envs):
                     e._lidar.prefetch(e.pose, ranges[k], hit[k])
         self._fuse_scans(list(acted))
-        for i, a in acted.items():
-            self._obs[i], rewards[i], terminated[i], _, out_infos[i] = self.envs[i]._step_observe(a, scans_fused=True)
+        queried = [self.envs[i] for i in acted]
+        args = [env._query_args() for env in queried]
+        poses, nows, t_ends = [a[0] for a in args], [a[1] for a in args], [a[2] for a in args]
+        fused = query_batch([env._memory for env in queried], poses, nows, t_ends) if queried else []
+        for (i, a), f in zip(acted.items(), fused, strict=True):
+            self._obs[i], rewards[i], terminated[i], _, out_infos[i] = self.envs[i]._step_observe(a, fused=f)
             self._elapsed[i] += 1
             truncated[i] = self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps
         self._autoreset = terminated | truncated

@@ -1,7 +1,7 @@
-"""The obstacle memory's angular-window neighbour search against the KD-tree version it replaced.
+"""The obstacle memory's angular-window neighbour search and batches against the code they replaced.
 
-Truth: :class:`KDTreeMemory` below is the obstacle memory as it was before the windows (its
-``add_scan``, ``_inherit`` and ``_clear`` verbatim, with ``scipy.spatial.cKDTree`` queries). Both
+Truth: :class:`KDTreeMemory` below is the obstacle memory as it was before (its ``add_scan``,
+``_inherit``, ``_clear`` and ``query`` verbatim, with ``scipy.spatial.cKDTree`` queries). Both
 are fed the same random scans of a random world of disks seen from a moving robot (noise, beam
 dropout, lost scans, odometry error, movers, full and partial fields of view); every remembered
 array and every query must be *equal*.
@@ -16,7 +16,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from envs.lidar import LidarScan
-from envs.obstacle_memory import ObstacleMemory, _half_angle, _pairs_within_angle, add_scans
+from envs.obstacle_memory import FusedPoints, ObstacleMemory, _half_angle, _pairs_within_angle, add_scans, query_batch
 from envs.raycast import cast_rays
 from sos_safety import Pose2D, se2_exp
 
@@ -43,6 +43,22 @@ class KDTreeMemory(ObstacleMemory):
         self._drift = np.concatenate([self._drift, np.full(len(pts), drift)])
         self._range = np.concatenate([self._range, scan.hit_ranges])
         self.informed_time = scan_time
+
+    def query(self, odom_pose, now, t_end):
+        age = now - self._time
+        keep = age <= self.max_age + 1e-9
+        moving = now - self._anchor_time < self.static_after - 1e-9
+        if self.mover_speed > 0.0:
+            keep &= ~moving | (self.mover_speed * (t_end - self._time) <= self.max_inflation)
+        q = odom_pose.inverse().transform(self._P)
+        keep &= np.hypot(q[:, 0], q[:, 1]) <= self.keep_radius
+        if not np.all(keep):
+            self._keep(keep)
+            q, age, moving = q[keep], age[keep], moving[keep]
+        inflation = (self.drift - self._drift) + np.where(moving, self.mover_speed * (t_end - self._time), 0.0)
+        informed = self.informed_time is not None
+        unseen = self.mover_speed * (t_end - self.informed_time) if informed else math.inf
+        return FusedPoints(q, self._range.copy(), inflation, unseen, informed, age)
 
     def _kd_inherit(self, fresh, scan, anchor, anchor_time):
         gap = self.beam_spacing * scan.hit_ranges + self.range_tolerance
@@ -77,6 +93,12 @@ def _beams(n: int, fov: float) -> tuple[np.ndarray, float, bool]:
     full = math.isclose(fov, 2 * math.pi)
     angles = np.arange(n) * (fov / n) - math.pi if full else np.linspace(-fov / 2, fov / 2, n)
     return angles, fov / n if full else fov / (n - 1), full
+
+
+def _same_state(f: ObstacleMemory, tr: ObstacleMemory, where: str) -> None:
+    for name in ("_P", "_time", "_drift", "_range", "_anchor", "_anchor_time"):
+        np.testing.assert_array_equal(getattr(f, name), getattr(tr, name), err_msg=f"{name} {where}")
+    assert f.informed_time == tr.informed_time, where
 
 
 class _Episode:
@@ -119,9 +141,10 @@ class _Episode:
         return measured
 
 
-def _run(rng: np.random.Generator, *, steps: int, n_worlds: int = 1, batched: bool = False, **case) -> int:
+def _run(rng: np.random.Generator, *, steps: int, n_worlds: int = 1, batched: bool = False, **case) -> tuple[int, int]:
     """Step the memories of ``n_worlds`` random episodes (each fused alone, or all in one
-    :func:`add_scans` call) beside the KD-tree memory; returns how many points inherited a chain."""
+    :func:`add_scans` call) beside the KD-tree memory; returns how many points inherited a chain and
+    how many the queries forgot (aged out, out of reach, too uncertain)."""
     kw = {k: case.pop(k) for k in list(case) if k not in ("n_beams", "fov", "dropout", "blackout", "noise",
                                                            "odometry_error", "mover_speed")}  # fmt: skip
     episodes = [_Episode(rng, **case) for _ in range(n_worlds)]
@@ -130,7 +153,7 @@ def _run(rng: np.random.Generator, *, steps: int, n_worlds: int = 1, batched: bo
                 odometry_error=case["odometry_error"], mover_speed=case["mover_speed"], **kw)  # fmt: skip
     fast = [ObstacleMemory(**args) for _ in episodes]
     truth = [KDTreeMemory(**args) for _ in episodes]
-    inherited = 0
+    inherited = dropped = 0
     for k in range(steps):
         t = 0.02 * k
         scans = [ep.scan(t) for ep in episodes]
@@ -144,21 +167,37 @@ def _run(rng: np.random.Generator, *, steps: int, n_worlds: int = 1, batched: bo
             n_hit = int(scan.hit.sum())
             if n_hit:  # fresh points (appended last) that continue an older chain
                 inherited += int(np.sum(tr._anchor_time[len(tr) - n_hit :] < t))
-            for name in ("_P", "_time", "_drift", "_range", "_anchor", "_anchor_time"):
-                np.testing.assert_array_equal(getattr(f, name), getattr(tr, name), err_msg=f"{name} {k} {w}")
-            assert f.informed_time == tr.informed_time
-            qf, qt = f.query(ep.odom, t, t + 0.04), tr.query(ep.odom, t, t + 0.04)
+            _same_state(f, tr, f"fused {k} {w}")
+        poses = [ep.odom for ep in episodes]
+        if batched:  # the queries of all worlds in one call, too
+            fused = query_batch(fast, poses, [t] * n_worlds, [t + 0.04] * n_worlds)
+        else:
+            fused = [f.query(pose, t, t + 0.04) for f, pose in zip(fast, poses, strict=True)]
+        for w, (f, tr, ep, qf) in enumerate(zip(fast, truth, episodes, fused, strict=True)):
+            before = len(tr)
+            qt = tr.query(ep.odom, t, t + 0.04)
+            dropped += before - len(tr)
             for name in ("points", "ranges", "inflation", "ages"):
                 np.testing.assert_array_equal(getattr(qf, name), getattr(qt, name), err_msg=f"query {name} {k} {w}")
             assert (qf.unseen, qf.informed) == (qt.unseen, qt.informed)
+            _same_state(f, tr, f"queried {k} {w}")
             measured = ep.drive()
             f.add_motion(measured)
             tr.add_motion(measured)
-    return inherited
+    return inherited, dropped
 
 
 CASES = [
-    dict(n_beams=360, fov=2 * math.pi, dropout=0.0, blackout=0.0, noise=0.0, odometry_error=0.0, mover_speed=0.0),
+    dict(
+        n_beams=360,
+        fov=2 * math.pi,
+        dropout=0.0,
+        blackout=0.0,
+        noise=0.0,
+        odometry_error=0.0,
+        mover_speed=0.0,
+        max_age=0.5,
+    ),  # fmt: skip
     dict(
         n_beams=360,
         fov=2 * math.pi,
@@ -179,6 +218,7 @@ CASES = [
         odometry_error=0.0,
         mover_speed=0.8,
         range_tolerance=0.08,
+        max_inflation=0.2,
     ),  # fmt: skip
     dict(
         n_beams=64,
@@ -197,8 +237,10 @@ CASES = [
 def test_angular_windows_equal_the_kdtree_memory(index):
     case = CASES[index]
     rng = np.random.default_rng(index)
-    inherited = sum(_run(rng, steps=60, **dict(case)) for _ in range(3))
-    assert inherited > 0  # the chains were exercised, not only the clearing
+    runs = [_run(rng, steps=60, **dict(case)) for _ in range(3)]
+    assert sum(r[0] for r in runs) > 0  # the chains were exercised, not only the clearing
+    if index in (0, 2):  # short memories: the queries' forgetting was exercised too
+        assert sum(r[1] for r in runs) > 0
 
 
 @pytest.mark.parametrize("index", range(3))
@@ -206,7 +248,8 @@ def test_batched_fusion_of_several_memories_equals_each_alone(index):
     """:func:`add_scans` over four memories (worlds with lost scans and empty memories among them)
     leaves each as the KD-tree memory fused alone."""
     rng = np.random.default_rng(7 + index)
-    assert _run(rng, steps=40, n_worlds=4, batched=True, **dict(CASES[index])) > 0
+    inherited, dropped = _run(rng, steps=40, n_worlds=4, batched=True, **dict(CASES[index]))
+    assert inherited > 0 and (dropped > 0 or index == 1)
 
 
 def test_pairs_within_angle_hold_every_close_pair():
