@@ -101,33 +101,31 @@ def _pairs_within_angle(
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
     if world_a is None or world_b is None:
         world_a, world_b = np.zeros(len(theta_a), dtype=int), np.zeros(nb, dtype=int)
-    # Each world's bearings on their own stretch of the line, 8 pi apart: with the copies one turn
-    # either side (windows that wrap around +-pi) no two worlds' stretches meet. The shift rounds
-    # by ~1e-13 rad, far below the windows' slack.
+    # Each world's bearings on their own stretch of the line, 8 pi apart, with copies one turn down
+    # of those a window may reach past -pi and one turn up of those it may reach past +pi: no two
+    # worlds' stretches meet. The shift rounds by ~1e-13 rad, far below the windows' slack.
+    every = half_a >= 0.5 * np.pi  # a window this wide could meet a point twice: take the world once
+    reach = float(half_a[~every].max()) + _WINDOW_SLACK if not every.all() else 0.0
     shift = 8.0 * np.pi
     tb = theta_b + shift * world_b
-    per_world = np.bincount(world_b, minlength=n_worlds)
-    # Per world: the copies one turn down, the bearings, the copies one turn up (laid out world by
-    # world, so that the stable sort meets long sorted runs: scans come in beam order).
-    by_world = np.argsort(world_b, kind="stable")
-    start = np.cumsum(per_world) - per_world
-    turn = np.repeat(np.tile([-1, 0, 1], n_worlds), np.repeat(per_world, 3))
-    j = np.arange(3 * nb) - np.repeat(3 * start, 3 * per_world) - (turn + 1) * np.repeat(per_world, 3 * per_world)
-    src = by_world[np.repeat(start, 3 * per_world) + j]
-    ext = tb[src] + (2.0 * np.pi) * turn
+    up = np.flatnonzero(theta_b >= np.pi - reach)  # copied one turn down
+    down = np.flatnonzero(theta_b <= reach - np.pi)  # copied one turn up
+    src = np.concatenate([up, np.arange(nb), down])
+    ext = np.concatenate([tb[up] - 2.0 * np.pi, tb, tb[down] + 2.0 * np.pi])
     order = np.argsort(ext, kind="stable")
     s = ext[order]
-    order = src[order]
     ta = theta_a + shift * world_a
-    # Where each world's own bearings (the middle third of its stretch) start in the sorted copies.
-    middle = (3 * (np.cumsum(per_world) - per_world) + per_world)[world_a]
-    every = half_a >= 0.5 * np.pi  # a window this wide could meet a point twice: take the world once
-    lo = np.where(every, middle, np.searchsorted(s, ta - half_a, side="left"))
-    hi = np.where(every, middle + per_world[world_a], np.searchsorted(s, ta + half_a, side="right"))
+    # A window over every bearing takes its world's points straight from a by-world listing
+    # (appended after the sorted line), so ties at +-pi never matter.
+    per_world = np.bincount(world_b, minlength=n_worlds)
+    start = len(s) + np.cumsum(per_world) - per_world
+    lookup = np.concatenate([src[order], np.argsort(world_b, kind="stable")])
+    lo = np.where(every, start[world_a], np.searchsorted(s, ta - half_a, side="left"))
+    hi = np.where(every, start[world_a] + per_world[world_a], np.searchsorted(s, ta + half_a, side="right"))
     count = hi - lo
     ia = np.repeat(np.arange(len(theta_a)), count)
     pos = lo[ia] + np.arange(len(ia)) - np.repeat(np.cumsum(count) - count, count)
-    return ia, order[pos]
+    return ia, lookup[pos]
 
 
 def _distances(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:

@@ -262,6 +262,9 @@ def test_pairs_within_angle_hold_every_close_pair():
         b = rng.uniform(-3, 3, (rng.integers(0, 40), 2))
         if rng.random() < 0.3:  # points close to the origin: windows take every bearing
             a *= 0.05
+        if rng.random() < 0.3:  # bearings of exactly +pi and -pi (-0.0), and next to them
+            b = np.vstack([b, [[-1.0, 0.0], [-2.0, -0.0], [-1.5, 1e-12], [-1.5, -1e-12]]])
+            a = np.vstack([a, [[-1.2, 0.0], [-0.8, -0.0]]])
         wa, wb = rng.integers(0, n_worlds, len(a)), rng.integers(0, n_worlds, len(b))
         reach = rng.uniform(0.0, 1.0, len(a))
         half = _half_angle(reach, np.hypot(a[:, 0], a[:, 1]))
