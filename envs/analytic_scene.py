@@ -122,13 +122,12 @@ def prism_clearances(scenes: list[AnalyticScene], poses: list[Pose2D]) -> np.nda
     if not live:
         return out
     circles, boxes, polys = [], [], []
-    for i in live:
+    keep, n_circles = _candidates([scenes[i] for i in live], [poses[i] for i in live])
+    for k, i in enumerate(live):
         sc, pose = scenes[i], poses[i]
-        d = sc.world.obstacle_distances(pose.translation)[0]
-        keep = d - sc._reach - 2.0 * BULLET_MARGIN <= d.min()
-        nc = len(sc._circles)
-        circles.append(sc._circles[keep[:nc]])
-        boxes.append(sc._cores[keep[nc:]])
+        nc, nb = len(sc._circles), len(sc._cores)
+        circles.append(sc._circles[keep[k, :nc]])
+        boxes.append(sc._cores[keep[k, n_circles : n_circles + nb]])
         polys.append(pose.transform(sc._footprint))
     K = max(len(P) for P in polys)
     if any(len(P) != K for P in polys):  # different robots: one at a time
@@ -149,6 +148,35 @@ def prism_clearances(scenes: list[AnalyticScene], poses: list[Pose2D]) -> np.nda
         best = np.minimum(best, np.where(bvalid, db, np.inf).min(axis=1))
     out[live] = best
     return out
+
+
+#: The padded obstacles of the last scenes :func:`_candidates` saw (they change only at a build).
+_PADDED: dict = {}
+
+
+def _candidates(scenes: list[AnalyticScene], poses: list[Pose2D]) -> tuple[np.ndarray, int]:
+    """Per scene the obstacles :func:`prism_clearances` measures (its culling rule, with the signed
+    distances of :meth:`envs.world_map.WorldMap.obstacle_distances` computed for all scenes at
+    once, element by element the same arithmetic): ``(L, Nc + Nb)`` masks over the scenes'
+    circles padded to ``Nc`` columns, then their boxes, and ``Nc``."""
+    key = [(sc.world.circles, sc.world.boxes) for sc in scenes]
+    if len(_PADDED.get("key", ())) != len(key) or any(
+        a is not c or b is not d for (a, b), (c, d) in zip(_PADDED["key"], key, strict=True)
+    ):
+        C, cvalid = _pad_rows([c for c, _ in key], 3, 0.0)
+        B, bvalid = _pad_rows([b for _, b in key], 5, 1.0)
+        _PADDED.update(key=key, C=C, cvalid=cvalid, B=B, bvalid=bvalid)
+    C, cvalid, B, bvalid = _PADDED["C"], _PADDED["cvalid"], _PADDED["B"], _PADDED["bvalid"]
+    O = np.array([[po.x, po.y] for po in poses])[:, None, :]  # (L, 1, 2)
+    dc = np.linalg.norm(O - C[:, :, :2], axis=2) - C[:, :, 2]
+    rel = O - B[:, :, :2]
+    c, s = np.cos(B[:, :, 4]), np.sin(B[:, :, 4])
+    qx = np.abs(rel[..., 0] * c + rel[..., 1] * s) - B[:, :, 2]
+    qy = np.abs(-rel[..., 0] * s + rel[..., 1] * c) - B[:, :, 3]
+    db = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
+    d = np.concatenate([np.where(cvalid, dc, np.inf), np.where(bvalid, db, np.inf)], axis=1)
+    reach = np.array([sc._reach for sc in scenes])[:, None]
+    return d - reach - 2.0 * BULLET_MARGIN <= d.min(axis=1, keepdims=True), C.shape[1]
 
 
 def _polygons_disks(P: np.ndarray, C: np.ndarray) -> np.ndarray:
