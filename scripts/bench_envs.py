@@ -149,7 +149,7 @@ def bench_vector(env_id: str, num_envs: int, vector_steps: int, single_steps: in
     """Aggregate steps/s of the vector env (``num_envs`` worlds) against the single PyBullet env
     (and the single closed-form one), in alternating blocks of one process run; medians of the
     blocks. The stage columns are per world-step, from ``info["timings"]`` (the vector env's
-    batched lidar cast and clearance are counted in the ``vector overhead`` column)."""
+    batched lidar cast, clearance and obstacle-memory fusion and query are in the ``rest`` column)."""
     kinds = {
         "single, PyBullet": gym.make(env_id),
         "single, analytic": gym.make(env_id, physics="analytic"),
@@ -215,7 +215,8 @@ def main(argv: list[str] | None = None) -> str:
         "",
         f"Alternating blocks ({args.blocks}) of {args.vector_steps} vector steps and "
         f"{args.num_envs * args.vector_steps // 4} single steps in one run; medians. `lidar` includes the obstacle "
-        "memory; `rest` is everything else (for the vector env: its batched lidar cast and clearance, the info "
+        "memory (fusion and query); `rest` is everything else (for the vector env: its batched lidar cast, "
+        "clearance, obstacle-memory fusion and query, which run before the per-world timings start, the info "
         "batching, reward and observation assembly).",
         "",
         markdown_table(vector_rows),
