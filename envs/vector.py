@@ -3,10 +3,13 @@
 :class:`PlanarNavVectorEnv` steps ``N`` kinematic worlds. It runs the single env's own logic per
 world (so every option works: faults, movers, obstacle memory, the local planner) and batches
 what is the same computation in every world: each step it casts the lidar scans of all worlds
-due a scan in one numpy call (:func:`envs.raycast.cast_batch`) and the end-pose clearance of
-every contact check in another (:func:`envs.analytic_scene.prism_clearances`). The sub-envs use the
-closed-form backend (``physics="analytic"``, :mod:`envs.analytic_scene`) unless ``physics`` is
-given; with ``physics="bullet"`` each world keeps its PyBullet client and scans on its own.
+due a scan in one numpy call (:func:`envs.raycast.cast_batch`), the end-pose clearance of
+every contact check in another (:func:`envs.analytic_scene.prism_clearances`), and fuses the
+arrived scans into the worlds' obstacle memories and queries them in two more
+(:func:`envs.obstacle_memory.add_scans`, :func:`envs.obstacle_memory.query_batch`). The sub-envs
+use the closed-form backend (``physics="analytic"``, :mod:`envs.analytic_scene`) unless
+``physics`` is given; with ``physics="bullet"`` each world keeps its PyBullet client and scans
+on its own.
 
 Semantics are :class:`gymnasium.vector.SyncVectorEnv`'s over ``gym.make`` of the same id and
 kwargs: ``reset(seed=s)`` seeds world ``i`` with ``s + i``; observations are stacked, infos are
@@ -33,6 +36,7 @@ from .base import PlanarNavEnv
 from .forest import ForestEnv
 from .lturn import LTurnEnv
 from .map_env import MapEnv
+from .obstacle_memory import add_scans, query_batch
 from .raycast import AnalyticLidar, cast_batch
 
 logger = logging.getLogger(__name__)
@@ -48,7 +52,11 @@ def batch_infos(infos: Sequence[dict | None], n: int) -> dict:
         for k in info or {}:
             keys.setdefault(k, None)
     out: dict = {}
+    full = all(info is not None for info in infos)
     for key in keys:
+        if full and all(key in info for info in infos):
+            out[key], out["_" + key] = _batch_full([info[key] for info in infos], n), np.ones(n, dtype=bool)
+            continue
         have = np.array([info is not None and key in info for info in infos])
         values = [info[key] if h else None for info, h in zip(infos, have, strict=True)]
         present = [v for v, h in zip(values, have, strict=True) if h]
@@ -71,6 +79,28 @@ def batch_infos(infos: Sequence[dict | None], n: int) -> dict:
                 array[i] = values[i]
         out[key], out["_" + key] = array, have
     return out
+
+
+def _batch_full(values: list, n: int) -> Any:
+    """One key that every world's info has: :func:`batch_infos`' array for it, built in one call
+    where the values are all numbers of one type or equal-shaped arrays."""
+    sample = values[0]
+    kind = type(sample)
+    if isinstance(sample, dict):
+        return batch_infos(values, n)
+    if (kind in (int, float, bool) or isinstance(sample, np.number)) and all(type(v) is kind for v in values):
+        return np.array(values, dtype=kind)
+    if isinstance(sample, np.ndarray) and all(
+        isinstance(v, np.ndarray) and v.shape == sample.shape and v.dtype == sample.dtype for v in values
+    ):
+        return np.stack(values)
+    if kind in (int, float, bool) or isinstance(sample, np.number):  # mixed number types: cast as assigned
+        array = np.zeros(n, dtype=kind)
+    else:
+        array = np.full(n, None, dtype=object)
+    for i, v in enumerate(values):
+        array[i] = v
+    return array
 
 
 class PlanarNavVectorEnv(VectorEnv):
@@ -184,12 +214,35 @@ class PlanarNavVectorEnv(VectorEnv):
                 ranges, hit = cast_batch([e._lidar for e in envs], [e.pose for e in envs])
                 for k, e in enumerate(envs):
                     e._lidar.prefetch(e.pose, ranges[k], hit[k])
-        for i, a in acted.items():
-            self._obs[i], rewards[i], terminated[i], _, out_infos[i] = self.envs[i]._step_observe(a)
+        self._fuse_scans(list(acted))
+        queried = [self.envs[i] for i in acted]
+        args = [env._query_args() for env in queried]
+        poses, nows, t_ends = [a[0] for a in args], [a[1] for a in args], [a[2] for a in args]
+        fused = query_batch([env._memory for env in queried], poses, nows, t_ends) if queried else []
+        for (i, a), f in zip(acted.items(), fused, strict=True):
+            self._obs[i], rewards[i], terminated[i], _, out_infos[i] = self.envs[i]._step_observe(a, fused=f)
             self._elapsed[i] += 1
             truncated[i] = self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps
         self._autoreset = terminated | truncated
         return self._obs.copy(), rewards, terminated, truncated, batch_infos(out_infos, self.num_envs)
+
+    def _fuse_scans(self, worlds: list[int]) -> None:
+        """Take the due scans of ``worlds`` and fuse every arrived scan into its world's obstacle
+        memory: the ``k``-th arrived scans of all worlds in one batch (:func:`add_scans`), in order."""
+        pending = {i: self.envs[i]._take_scans() for i in worlds}
+        for k in range(max((len(p) for p in pending.values()), default=0)):
+            group = [(self.envs[i], p[k]) for i, p in pending.items() if len(p) > k]
+            for env, _ in group:
+                env._before_fusing()
+            add_scans(
+                [env._memory for env, _ in group],
+                [p.scan for _, p in group],
+                [p.odom_pose for _, p in group],
+                [p.taken for _, p in group],
+                [p.drift for _, p in group],
+            )
+            for env, p in group:
+                env._fused(p)
 
     def render(self):
         return tuple(env.render() for env in self.envs)
