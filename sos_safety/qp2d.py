@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 _DET_TOL = 1e-14
@@ -91,8 +92,9 @@ def _circle_stationary(H: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
     a4 = np.abs(c4)
     scale = np.maximum(a4, np.abs(c3)) + 1e-300  # |c0| = |c4|
     # A vanishing leading coefficient sends roots to infinity, where the |z| = 1 filter drops
-    # them; keep the companion matrix finite by flooring it.
-    lead = np.where(a4 < 1e-13 * scale, 1e-13 * scale, c4)
+    # them; keep the companion matrix finite by flooring it. The floor itself is kept normal:
+    # where f is constant on the circle (c4 = c3 = 0), 0 / 1e-313 is NaN in complex division.
+    lead = np.where(a4 < 1e-13 * scale, np.maximum(1e-13 * scale, 1e-200), c4)
     comp = np.zeros((H.shape[0], 4, 4), dtype=complex)
     comp[:, 0, 0] = -c3 / lead
     comp[:, 0, 2] = -c3.conj() / lead  # c1 = conj(c3)
@@ -207,6 +209,7 @@ def solve_qp2_batch(
     r: float,
     feas_tol: float = 0.0,
     x0: np.ndarray | None = None,
+    backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve a batch: ``H (B,2,2)``, ``g (B,2)``, ``G (B,m,2)``, ``h (B,m)``.
 
@@ -214,7 +217,17 @@ def solve_qp2_batch(
     where infeasible). ``feas_tol`` is the largest violation of ``G v <= h`` accepted; callers
     tighten ``h`` by more than that, so accepted points strictly satisfy the original bounds.
     ``x0``: optional unconstrained minimizers ``-pinv(H) g`` (see :func:`candidates`).
+
+    ``backend``: ``"numba"`` (default) runs the compiled kernel :func:`_qp2_kernel`, compiled
+    when this module is imported (or loaded from numba's on-disk cache), never in a solve;
+    ``"numpy"`` the vectorized passes, kept as the reference implementation. Both enumerate the
+    same candidates with the same selection rule (see the kernel section below for the
+    differences in how they are computed).
     """
+    if backend == "numba":
+        return _solve_compiled(H, g, G, h, r, feas_tol, x0)
+    if backend != "numpy":
+        raise ValueError(f'backend must be "numba" or "numpy", got {backend!r}')
     if G.shape[0] < _SPLIT_MIN_BATCH or not G.shape[1]:
         # small batches are bound by the number of numpy calls, not by their sizes: one pass
         return _solve_pass(H, g, G, h, r, feas_tol, x0, None)
@@ -262,10 +275,284 @@ def _solve_pass(H, g, G, h, r, feas_tol, x0, redundant) -> tuple[np.ndarray, np.
 
 
 def solve_qp2(
-    H: np.ndarray, g: np.ndarray, G: np.ndarray, h: np.ndarray, r: float, feas_tol: float = 0.0
+    H: np.ndarray,
+    g: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    r: float,
+    feas_tol: float = 0.0,
+    backend: str = "numba",
 ) -> tuple[np.ndarray | None, float]:
-    """Single problem; ``(None, inf)`` when infeasible."""
+    """Single problem; ``(None, inf)`` when infeasible (``backend``: see :func:`solve_qp2_batch`)."""
     v, f = solve_qp2_batch(
-        H[None], np.asarray(g)[None], np.asarray(G).reshape(1, -1, 2), np.asarray(h).reshape(1, -1), r, feas_tol
+        np.asarray(H)[None],
+        np.asarray(g)[None],
+        np.asarray(G).reshape(1, -1, 2),
+        np.asarray(h).reshape(1, -1),
+        r,
+        feas_tol,
+        backend=backend,
     )
     return (None, np.inf) if not np.isfinite(f[0]) else (v[0], float(f[0]))
+
+
+# ----------------------------------------------------------------------------------------------
+# Compiled kernel (numba): the same candidates and selection rule, one problem at a time.
+#
+# The numpy passes above stay as the reference implementation (``backend="numpy"``); the tests
+# compare the two on random and degenerate problems. Differences: the kernel skips the redundant
+# rows of every problem (:func:`_redundant_rows`: removing them changes neither the feasible
+# candidates nor their order), evaluates each candidate as it is generated instead of stacking
+# them, and finds the roots of the circle quartic by Aberth's iteration instead of companion
+# eigenvalues (``np.linalg.eigvals`` costs ~11 us per call inside numba, more than the whole rest
+# of a problem). The roots are then filtered (``||z| - 1| < 1e-4``) and Newton-polished on the
+# angle exactly as in :func:`_circle_stationary`, so both paths converge to the same stationary
+# angles; the only order-dependent difference is which of two tied circle candidates is reported.
+
+#: Aberth iterations stop once no root moves by more than this (relative), or after _ABERTH_MAX.
+_ABERTH_TOL = 1e-14
+_ABERTH_MAX = 60
+
+
+#: Starting directions of the Aberth iteration: spread, and off the real axis (no start on a
+#: symmetry line of a real-coefficient or self-inversive polynomial).
+_ABERTH_START = np.exp(1j * (0.5 * np.pi * np.arange(4) + 0.4))
+_ABERTH_START3 = np.exp(1j * (2.0 * np.pi / 3.0 * np.arange(3) + 0.4))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _recip(d: complex) -> complex:
+    """``1 / d`` by one real division (numba's complex division scales against overflow, which
+    the moduli here, between 1e-13 and 1e13, do not need)."""
+    n2 = d.real * d.real + d.imag * d.imag
+    return complex(d.real / n2, -d.imag / n2)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _poly_roots(coef: np.ndarray, n: int, radius: np.ndarray, out: np.ndarray) -> None:
+    """All ``n`` (3 or 4) complex roots of ``sum_k coef[k] z^(n-k)`` (``coef[0] != 0``) into
+    ``out[:n]``, by Aberth-Ehrlich iteration started on circles of the given radii (the
+    Newton-polygon estimates of the root moduli: started on the unit circle, a root of modulus
+    40 takes ~30 iterations to get there, from these 4 to 5). Multiple roots converge
+    linearly, the others cubically; at most _ABERTH_MAX sweeps."""
+    start = _ABERTH_START if n == 4 else _ABERTH_START3
+    for k in range(n):
+        out[k] = radius[k] * start[k]
+    tol2 = _ABERTH_TOL * _ABERTH_TOL
+    for _ in range(_ABERTH_MAX):
+        converged = True
+        for k in range(n):
+            z = out[k]
+            p = coef[0]
+            dp = 0.0 + 0.0j
+            for c in range(1, n + 1):
+                dp = dp * z + p
+                p = p * z + coef[c]
+            s = 0.0 + 0.0j
+            for j in range(n):
+                if j != k:
+                    d = z - out[j]
+                    if d != 0.0:
+                        s += _recip(d)
+            den = dp - p * s
+            if den == 0.0:
+                continue
+            w = p * _recip(den)
+            out[k] = z - w
+            w2 = w.real * w.real + w.imag * w.imag
+            z2 = z.real * z.real + z.imag * z.imag
+            if w2 > tol2 * max(1.0, z2):
+                converged = False
+        if converged:
+            break
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _circle_stationary_one(
+    H: np.ndarray, g: np.ndarray, r: float, phi: np.ndarray, coef: np.ndarray, roots: np.ndarray, radius: np.ndarray
+) -> None:
+    """:func:`_circle_stationary` for one problem: the (up to 4) stationary angles into ``phi``
+    (NaN where absent), same quartic, same filter, same polish. ``coef``, ``roots`` (complex,
+    5 and 4) and ``radius`` (4) are scratch."""
+    c4 = r * (H[0, 1] + 0.5j * (H[0, 0] - H[1, 1]))
+    c3 = g[1] + 1j * g[0]
+    a4 = abs(c4)
+    scale = max(a4, abs(c3)) + 1e-300
+    a3 = abs(c3)
+    radius[:] = 1.0
+    for k in range(4):
+        phi[k] = np.nan
+    # Newton polygon of the moduli (|c4|, |c3|, 0, |c3|, |c4|): when |c3| > |c4| one root has
+    # modulus about |c4| / |c3|, one |c3| / |c4| (the polynomial is self-inversive), two about 1.
+    if a4 >= 1e-13 * scale:
+        coef[0], coef[1], coef[2], coef[3], coef[4] = c4, c3, 0.0, np.conj(c3), np.conj(c4)
+        n = 4
+        if a3 > a4:
+            radius[0], radius[3] = a4 / a3, a3 / a4
+    elif a3 > 0.0:
+        # The numpy path floors the leading coefficient, sending one root beyond 1e13, where the
+        # |z| = 1 filter drops it; here the cubic that remains is solved directly.
+        coef[0], coef[1], coef[2], coef[3] = c3, 0.0, np.conj(c3), np.conj(c4)
+        n = 3
+        radius[0] = a4 / a3
+    else:
+        n = 0  # f constant on the circle: only the four fixed points
+    if n:
+        _poly_roots(coef, n, radius, roots)
+        for k in range(n):
+            z = roots[k]
+            if abs(abs(z) - 1.0) < 1e-4:
+                phi[k] = np.arctan2(z.imag, z.real)
+    for _ in range(3):
+        big = 0.0
+        for k in range(4):
+            if phi[k] != phi[k]:
+                continue
+            e = np.exp(1j * phi[k])
+            q = c4 * (e * e)
+            p = c3 * e
+            d2 = -(2.0 * q + p).imag
+            step = (q + p).real / d2 if abs(d2) > 1e-12 else 0.0
+            step = min(max(step, -0.1), 0.1)
+            phi[k] = phi[k] - step
+            if abs(step) > big:
+                big = abs(step)
+        if big <= POLISH_STOP:
+            break
+
+
+@numba.njit(
+    "void(f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8, f8[:, ::1], b1, f8[:, ::1], f8[::1])",
+    cache=True,
+    error_model="numpy",
+)
+def _qp2_kernel(
+    H: np.ndarray,
+    g: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    r: float,
+    feas_tol: float,
+    x0: np.ndarray,
+    has_x0: bool,
+    v_out: np.ndarray,
+    f_out: np.ndarray,
+) -> None:
+    """:func:`solve_qp2_batch` for ``B`` problems, one after the other: candidates in the order
+    of :func:`candidates`, each pulled onto the disk, checked and evaluated as it is made; the
+    first of least value wins (``np.argmin``'s tie-breaking)."""
+    B, m = G.shape[0], G.shape[1]
+    gx = np.empty(m)
+    gy = np.empty(m)
+    hk = np.empty(m)
+    nk = np.empty(m)  # |G_i|^2
+    phi = np.empty(4)
+    coef = np.empty(5, dtype=np.complex128)
+    roots = np.empty(4, dtype=np.complex128)
+    radius = np.empty(4)
+    disk_lim = r * (1.0 + 1e-9)
+    for b in range(B):
+        H00, H01, H10, H11 = H[b, 0, 0], H[b, 0, 1], H[b, 1, 0], H[b, 1, 1]
+        g0, g1 = g[b, 0], g[b, 1]
+        # the rows some point of the disk can violate (the others: see _redundant_rows)
+        n = 0
+        for i in range(m):
+            a, c = G[b, i, 0], G[b, i, 1]
+            n2 = a * a + c * c
+            if not (h[b, i] > r * (1.0 + 1e-6) * np.sqrt(n2)):
+                gx[n], gy[n], hk[n], nk[n] = a, c, h[b, i], n2
+                n += 1
+        best = np.inf
+        bx = np.nan
+        by = np.nan
+        n_cand = 1 + 3 * n + n * (n - 1) // 2 + 8
+        # Candidate index j walks the order of candidates(); the point of j is made below.
+        for j in range(n_cand):
+            if j == 0:
+                if has_x0:
+                    cx, cy = x0[b, 0], x0[b, 1]
+                else:  # -pinv(H) g as pinv2
+                    det = H00 * H11 - H01 * H01
+                    tr = H00 + H11
+                    if det > 1e-12 * tr * tr:
+                        p00, p01, p11 = H11 / det, -H01 / det, H00 / det
+                    elif tr > 1e-300:
+                        t2 = tr * tr
+                        p00, p01, p11 = H00 / t2, H01 / t2, H11 / t2
+                    else:
+                        p00, p01, p11 = 0.0, 0.0, 0.0
+                    cx, cy = -(p00 * g0 + p01 * g1), -(p01 * g0 + p11 * g1)
+            elif j < 1 + 3 * n:
+                grp, i = (j - 1) // n, (j - 1) % n
+                a, c = gx[i], gy[i]
+                n2 = nk[i]
+                k = hk[i] / n2
+                v0x, v0y = a * k, c * k
+                inv = 1.0 / np.sqrt(n2)
+                dx, dy = -c * inv, a * inv
+                if grp == 0:
+                    Hdx, Hdy = H00 * dx + H01 * dy, H01 * dx + H11 * dy
+                    dHd = dx * Hdx + dy * Hdy
+                    t = -(Hdx * v0x + Hdy * v0y + dx * g0 + dy * g1) / dHd if dHd > _DET_TOL else np.nan
+                else:
+                    t = np.sqrt(r * r - hk[i] * k)
+                    if grp == 2:
+                        t = -t
+                cx, cy = v0x + t * dx, v0y + t * dy
+            elif j < 1 + 3 * n + n * (n - 1) // 2:
+                # pair index in np.triu_indices order: (0,1), (0,2), ..., (1,2), ...
+                q = j - 1 - 3 * n
+                i = 0
+                while q >= n - 1 - i:
+                    q -= n - 1 - i
+                    i += 1
+                jj = i + 1 + q
+                det = gx[i] * gy[jj] - gy[i] * gx[jj]
+                if abs(det) <= _DET_TOL * np.sqrt(nk[i] * nk[jj]):
+                    continue
+                cx = (hk[i] * gy[jj] - hk[jj] * gy[i]) / det
+                cy = (gx[i] * hk[jj] - gx[jj] * hk[i]) / det
+            else:
+                q = j - (n_cand - 8)
+                if q == 0:
+                    _circle_stationary_one(H[b], g[b], r, phi, coef, roots, radius)
+                if q < 4:
+                    if phi[q] != phi[q]:
+                        continue
+                    cx, cy = r * np.cos(phi[q]), r * np.sin(phi[q])
+                else:
+                    cx, cy = r * _FIXED_POINTS[q - 4, 0], r * _FIXED_POINTS[q - 4, 1]
+            norm = np.hypot(cx, cy)
+            if not (norm <= disk_lim):
+                continue
+            if norm > r:  # a rounding error outside the disk: pulled onto it
+                s = r / norm
+                cx, cy = cx * s, cy * s
+            f = (cx * H00 + cy * H10 + 2.0 * g0) * cx + (cx * H01 + cy * H11 + 2.0 * g1) * cy
+            if not (f < best):  # cannot win: its feasibility does not matter
+                continue
+            ok = True
+            for i in range(n):
+                if not (gx[i] * cx + gy[i] * cy <= hk[i] + feas_tol):
+                    ok = False
+                    break
+            if ok:
+                best, bx, by = f, cx, cy
+        f_out[b] = best
+        v_out[b, 0] = bx
+        v_out[b, 1] = by
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _solve_compiled(H, g, G, h, r, feas_tol, x0) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_qp2_batch` by the compiled kernel (C-contiguous float64 copies where needed:
+    the kernel is compiled for that layout only, so no call can trigger a new compilation)."""
+    B = G.shape[0]
+    v = np.empty((B, 2))
+    f = np.empty(B)
+    has_x0 = x0 is not None
+    _qp2_kernel(_f64(H), _f64(g), _f64(G), _f64(h), float(r), float(feas_tol), _f64(x0) if has_x0 else v, has_x0, v, f)
+    return v, f

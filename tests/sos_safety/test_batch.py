@@ -401,9 +401,10 @@ def test_vector_filter_checks_its_env_and_actions():
 def test_large_qp_batches_equal_one_problem_at_a_time(seed, B, m):
     """Batches of at least qp2d._SPLIT_MIN_BATCH problems drop the rows no point of the disk can
     violate and may be split by their kept-row counts; each result must be the one the problem
-    gets alone (solve_qp2, one pass with all rows, itself checked against cvxpy in
-    test_qp2d.py). Most rows are far (redundant), some problems have many cutting rows, some
-    are infeasible (a row that the whole disk violates)."""
+    gets alone (solve_qp2 with backend="numpy", one pass with all rows, itself checked against
+    cvxpy in test_qp2d.py); the compiled kernel, which drops the rows of each problem, too.
+    Most rows are far (redundant), some problems have many cutting rows, some are infeasible (a
+    row that the whole disk violates)."""
     from sos_safety.qp2d import _SPLIT_MIN_BATCH, solve_qp2, solve_qp2_batch
 
     assert B >= _SPLIT_MIN_BATCH
@@ -420,15 +421,18 @@ def test_large_qp_batches_equal_one_problem_at_a_time(seed, B, m):
     if m:
         bad = rng.random(B) < 0.05  # some infeasible: a row that every point of the disk violates
         h[bad, 0] = -2.0 * r * np.linalg.norm(G[bad, 0], axis=1)
-    v, f = solve_qp2_batch(H, g, G, h, r, 4e-10)
-    for k in range(B):
-        vk, fk = solve_qp2(H[k], g[k], G[k], h[k], r, 4e-10)
-        if vk is None:
-            assert np.isinf(f[k]) and np.all(np.isnan(v[k]))
-        else:
-            # the same candidate by the same formulas: equal up to the order of sums
-            assert abs(f[k] - fk) <= EQ * max(1.0, abs(fk))
-            np.testing.assert_allclose(v[k], vk, rtol=0, atol=EQ)
+    # the numpy reference path (which splits and drops rows) and the compiled kernel (which
+    # drops rows per problem), each against the numpy path one problem at a time
+    for backend in ("numpy", "numba"):
+        v, f = solve_qp2_batch(H, g, G, h, r, 4e-10, backend=backend)
+        for k in range(B):
+            vk, fk = solve_qp2(H[k], g[k], G[k], h[k], r, 4e-10, backend="numpy")
+            if vk is None:
+                assert np.isinf(f[k]) and np.all(np.isnan(v[k]))
+            else:
+                # the same candidate by the same formulas: equal up to the order of sums
+                assert abs(f[k] - fk) <= EQ * max(1.0, abs(fk))
+                np.testing.assert_allclose(v[k], vk, rtol=0, atol=EQ)
 
 
 def test_vector_filter_with_disabled_autoreset_resets_only_the_masked_envs():
