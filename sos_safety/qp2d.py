@@ -21,10 +21,13 @@ size, small.
 
 from __future__ import annotations
 
+import logging
 from functools import lru_cache
 
 import numba
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 _DET_TOL = 1e-14
 _FIXED_PHI = np.array([0.0, 0.5 * np.pi, np.pi, 1.5 * np.pi])
@@ -309,6 +312,26 @@ def solve_qp2(
 # angle exactly as in :func:`_circle_stationary`, so both paths converge to the same stationary
 # angles; the only order-dependent difference is which of two tied circle candidates is reported.
 
+
+def _njit(signature: str | None = None):
+    """``numba.njit(signature, cache=True, error_model="numpy")`` (IEEE results, no Python
+    exceptions, for divisions by zero). With a signature the function is compiled when this
+    module is imported, or loaded from numba's cache (``__pycache__`` beside this file, else
+    the user's cache directory): the control loop never waits for the compiler. Where neither
+    is writable (a read-only install without a home), numba refuses ``cache=True`` at
+    decoration; the kernels are then compiled without a cache, at every import (a few
+    seconds), and the solver is unchanged."""
+
+    def decorate(fn):
+        try:
+            return numba.njit(signature, cache=True, error_model="numpy")(fn)
+        except RuntimeError as exc:  # "cannot cache function ...: no locator available"
+            logger.info("numba cache unavailable for %s (%s); compiling without it", fn.__name__, exc)
+            return numba.njit(signature, cache=False, error_model="numpy")(fn)
+
+    return decorate
+
+
 #: Aberth iterations stop once no root moves by more than this (relative), or after _ABERTH_MAX.
 _ABERTH_TOL = 1e-14
 _ABERTH_MAX = 60
@@ -320,7 +343,7 @@ _ABERTH_START = np.exp(1j * (0.5 * np.pi * np.arange(4) + 0.4))
 _ABERTH_START3 = np.exp(1j * (2.0 * np.pi / 3.0 * np.arange(3) + 0.4))
 
 
-@numba.njit(cache=True, error_model="numpy")
+@_njit()
 def _recip(d: complex) -> complex:
     """``1 / d`` by one real division (numba's complex division scales against overflow, which
     the moduli here, between 1e-13 and 1e13, do not need)."""
@@ -328,7 +351,7 @@ def _recip(d: complex) -> complex:
     return complex(d.real / n2, -d.imag / n2)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@_njit()
 def _poly_roots(coef: np.ndarray, n: int, radius: np.ndarray, out: np.ndarray) -> None:
     """All ``n`` (3 or 4) complex roots of ``sum_k coef[k] z^(n-k)`` (``coef[0] != 0``) into
     ``out[:n]``, by Aberth-Ehrlich iteration started on circles of the given radii (the
@@ -367,7 +390,7 @@ def _poly_roots(coef: np.ndarray, n: int, radius: np.ndarray, out: np.ndarray) -
             break
 
 
-@numba.njit(cache=True, error_model="numpy")
+@_njit()
 def _circle_stationary_one(
     H: np.ndarray, g: np.ndarray, r: float, phi: np.ndarray, coef: np.ndarray, roots: np.ndarray, radius: np.ndarray
 ) -> None:
@@ -421,11 +444,7 @@ def _circle_stationary_one(
             break
 
 
-@numba.njit(
-    "void(f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8, f8[:, ::1], b1, f8[:, ::1], f8[::1])",
-    cache=True,
-    error_model="numpy",
-)
+@_njit("void(f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8, f8[:, ::1], b1, f8[:, ::1], f8[::1])")
 def _qp2_kernel(
     H: np.ndarray,
     g: np.ndarray,

@@ -208,3 +208,25 @@ def test_constant_on_the_circle(backend):
 def test_unknown_backend_raises():
     with pytest.raises(ValueError, match="backend"):
         solve_qp2_batch(np.eye(2)[None], np.zeros((1, 2)), np.zeros((1, 0, 2)), np.zeros((1, 0)), 1.0, backend="c")
+
+
+def test_kernels_compile_without_a_writable_cache(monkeypatch):
+    """Where numba has no writable cache location (read-only install, no home), it raises at
+    decoration with cache=True; the kernels must then be compiled without a cache."""
+    import numba
+
+    from sos_safety import qp2d
+
+    real = numba.njit
+
+    def no_cache_dir(*args, cache=False, **kwargs):
+        if cache:
+            raise RuntimeError("cannot cache function 'twice': no locator available for file 'x.py'")
+        return real(*args, cache=cache, **kwargs)
+
+    monkeypatch.setattr(qp2d.numba, "njit", no_cache_dir)
+
+    def twice(x):
+        return 2.0 * x
+
+    assert qp2d._njit("f8(f8)")(twice)(3.0) == 6.0
