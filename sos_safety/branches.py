@@ -19,13 +19,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .certificates import SupportEvaluator
 from .certify import sampling_resolution, sweep_margin
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .kinematics import SCREW_W_VALUES, screw_rotation, screw_translation_matrix
-from .qp2d import pinv2, solve_qp2_batch
+from .qp2d import RO1, RO2, RO3, W2, W3, _njit, pinv2, solve_qp2_batch
+
+#: the branch steps of each row block (read-only int64 table)
+I2 = numba.types.Array(numba.int64, 2, "C", readonly=True)
 
 #: Every face bound is tightened by this much so that commands on a face stay strictly inside.
 FEASIBILITY_SHRINK = 1e-9
@@ -104,6 +108,12 @@ class ScrewBranches:
             self._support_kind, self._support_table = "ellipse", self._step_R * np.asarray(self.robot.semi_axes)
         else:
             self._support_kind, self._support_table = "evaluator", None
+        # C-contiguous float64 copies for the compiled row builder (its signature's layout)
+        if self._support_table is not None:
+            self._kernel_table = np.ascontiguousarray(self._support_table, dtype=np.float64)
+        self._kernel_M = np.ascontiguousarray(self._step_M, dtype=np.float64)
+        self._step_margin = np.ascontiguousarray(self._step_margin, dtype=np.float64)
+        self._branch_steps = np.ascontiguousarray(self._branch_steps, dtype=np.int64)
         M = self._M_end_stack = np.array([self.M_end[w] for w in SCREW_W_VALUES])  # (3, 2, 2)
         QM = cfg.Q_p @ M
         self._H = M.transpose(0, 2, 1) @ QM  # (3, 2, 2), constant per branch
@@ -168,6 +178,44 @@ class ScrewBranches:
         and the costs ``J (N, 3)`` (``inf`` there), branches in the order of ``SCREW_W_VALUES``.
         """
         N, m = b.shape
+        G, h = self.branch_rows(A, b)
+        g = -(p_r[:, None, None, :] @ self._QM)[:, :, 0, :]  # (N, 3, 2): -(Q_p M)^T p_r
+        x0 = -(g[:, :, None, :] @ self._H_pinv)[:, :, 0, :]  # -pinv(H) g (H symmetric)
+        e_R = self._vec_R_end - vec_R_r[:, None, :]  # (N, 3, 4)
+        Q_p, Q_R = self.config.Q_p, self.config.Q_R
+        c = ((p_r @ Q_p) * p_r).sum(axis=1)[:, None] + ((e_R @ Q_R) * e_R).sum(axis=2)
+        H = self._H if N == 1 else np.tile(self._H, (N, 1, 1))
+        v, f = solve_qp2_batch(
+            H, g.reshape(N * 3, 2), G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK, x0=x0.reshape(N * 3, 2)
+        )
+        return v.reshape(N, 3, 2), f.reshape(N, 3) + c
+
+    def branch_rows(self, A: np.ndarray, b: np.ndarray, backend: str = "numba") -> tuple[np.ndarray, np.ndarray]:
+        """The rows ``G (3 N, n_steps m, 2)`` and ``h (3 N, n_steps m)`` of the ``3 N`` branch
+        programs of :meth:`solve_arrays` (branch-major, then sub-step, then face).
+
+        ``backend="numba"``: one compiled pass (:func:`_branch_rows_kernel`) for the exact
+        support tables (polygon vertices, ellipse), which replaces a dozen numpy calls, one a
+        reduction over a short axis; ``"numpy"``: the vectorized reference (also used for the
+        other support evaluators)."""
+        N, m = b.shape
+        if backend == "numba" and self._support_kind != "evaluator":
+            G = np.empty((N * 3, self._n_steps * m, 2))
+            h = np.empty((N * 3, self._n_steps * m))
+            _branch_rows_kernel(
+                np.ascontiguousarray(A, dtype=np.float64),
+                np.ascontiguousarray(b, dtype=np.float64),
+                self._support_kind == "vertices",
+                self._kernel_table,
+                self._kernel_M,
+                self._step_margin,
+                self._branch_steps,
+                G,
+                h,
+            )
+            return G, h
+        if backend not in ("numba", "numpy"):
+            raise ValueError(f'backend must be "numba" or "numpy", got {backend!r}')
         Ab = A[:, None]  # (N, 1, m, 2)
         if self._support_kind == "vertices":
             hA = (Ab @ self._support_table).max(axis=3)  # (N, S, m)
@@ -179,21 +227,10 @@ class ScrewBranches:
         G = Ab @ self._step_M  # (N, S, m, 2): a_i^T M_s
         h = b[:, None, :] - self._step_margin[:, None] - hA  # (N, S, m)
         if self._uniform:  # one step per branch: the rows are already in branch order
-            G = G.reshape(N * 3, m, 2)
-            h = h.reshape(N * 3, m)
-        else:
-            G = G[:, self._branch_steps].reshape(N * 3, self._n_steps * m, 2)
-            h = h[:, self._branch_steps].reshape(N * 3, self._n_steps * m)
-        g = -(p_r[:, None, None, :] @ self._QM)[:, :, 0, :]  # (N, 3, 2): -(Q_p M)^T p_r
-        x0 = -(g[:, :, None, :] @ self._H_pinv)[:, :, 0, :]  # -pinv(H) g (H symmetric)
-        e_R = self._vec_R_end - vec_R_r[:, None, :]  # (N, 3, 4)
-        Q_p, Q_R = self.config.Q_p, self.config.Q_R
-        c = ((p_r @ Q_p) * p_r).sum(axis=1)[:, None] + ((e_R @ Q_R) * e_R).sum(axis=2)
-        H = self._H if N == 1 else np.tile(self._H, (N, 1, 1))
-        v, f = solve_qp2_batch(
-            H, g.reshape(N * 3, 2), G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK, x0=x0.reshape(N * 3, 2)
-        )
-        return v.reshape(N, 3, 2), f.reshape(N, 3) + c
+            return G.reshape(N * 3, m, 2), h.reshape(N * 3, m)
+        G = G[:, self._branch_steps].reshape(N * 3, self._n_steps * m, 2)
+        h = h[:, self._branch_steps].reshape(N * 3, self._n_steps * m)
+        return G, h
 
     @staticmethod
     def max_scale(G: np.ndarray, h: np.ndarray, v: np.ndarray) -> float | None:
@@ -209,3 +246,49 @@ class ScrewBranches:
         if neg.any():
             lo = max(lo, float((h[neg] / a[neg]).max()))
         return hi if hi >= lo else None
+
+
+@_njit(numba.void(RO3, RO2, numba.boolean, RO3, RO3, RO1, I2, W3, W2))
+def _branch_rows_kernel(
+    A: np.ndarray,
+    b: np.ndarray,
+    vertices: bool,
+    table: np.ndarray,
+    M: np.ndarray,
+    margin: np.ndarray,
+    branch_steps: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+) -> None:
+    """:meth:`ScrewBranches.branch_rows` for the exact support tables, into ``G`` and ``h``.
+
+    ``A (N, m, 2)``, ``b (N, m)``; ``table``: ``(S, 2, nv)`` rotated vertices (``vertices``)
+    or ``(S, 2, 2)`` rotations times the semi-axes (ellipse); ``M (S, 2, 2)``, ``margin (S,)``;
+    ``branch_steps (3, n_steps)``: the step of each of a branch's row blocks. The same
+    formulas as the numpy path: ``h = b - margin_s - max_j a^T (R_s x_j)`` (or
+    ``|diag(semi-axes) R_s^T a|``), ``G = a^T M_s``."""
+    N, m = b.shape
+    n_steps = branch_steps.shape[1]
+    nv = table.shape[2]
+    for n in range(N):
+        for k in range(3):
+            row = n * 3 + k
+            for jstep in range(n_steps):
+                s = branch_steps[k, jstep]
+                for i in range(m):
+                    a0, a1 = A[n, i, 0], A[n, i, 1]
+                    if vertices:
+                        best = -np.inf
+                        for j in range(nv):
+                            x = a0 * table[s, 0, j] + a1 * table[s, 1, j]
+                            if x > best:
+                                best = x
+                        hA = best
+                    else:
+                        hA = np.hypot(
+                            a0 * table[s, 0, 0] + a1 * table[s, 1, 0], a0 * table[s, 0, 1] + a1 * table[s, 1, 1]
+                        )
+                    col = jstep * m + i
+                    G[row, col, 0] = a0 * M[s, 0, 0] + a1 * M[s, 1, 0]
+                    G[row, col, 1] = a0 * M[s, 0, 1] + a1 * M[s, 1, 1]
+                    h[row, col] = b[n, i] - margin[s] - hA

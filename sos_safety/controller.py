@@ -466,14 +466,13 @@ class SafeTwistController:
     def _stack_regions(regions: list[Polytope]) -> tuple[np.ndarray, np.ndarray]:
         """``A (N, m, 2)`` and ``b (N, m)`` of planar regions, padded to the largest face count by
         repeating each region's last face (which changes neither the region nor any check)."""
-        N = len(regions)
-        m = max(region.n_faces for region in regions)
-        A = np.empty((N, m, 2))
-        b = np.empty((N, m))
-        for k, region in enumerate(regions):
-            n = region.n_faces
-            A[k, :n], b[k, :n] = region.A, region.b
-            A[k, n:], b[k, n:] = region.A[-1], region.b[-1]
+        counts = np.array([region.n_faces for region in regions])
+        m = int(counts.max())
+        # one gather from the concatenated faces instead of four copies per region
+        first = np.cumsum(counts) - counts
+        index = first[:, None] + np.minimum(np.arange(m), counts[:, None] - 1)
+        A = np.concatenate([region.A for region in regions])[index]
+        b = np.concatenate([region.b for region in regions])[index]
         return A, b
 
     def _start_certificates(self, A: np.ndarray, b: np.ndarray) -> list[Certificate]:
@@ -504,8 +503,11 @@ class SafeTwistController:
         certificates (the batched safety filter has them already)."""
         N = len(refs)
         start_margin = np.array([c.margin for c in starts])
-        p_r = np.array([r.translation for r in refs])
-        vec_R_r = np.array([r.rotation.reshape(-1, order="F") for r in refs])
+        # (x, y, cos, sin) of every reference in one array: Pose2D.translation and .rotation
+        # (math.cos / math.sin, so the same numbers) build two small arrays per reference
+        xycs = np.array([(r.x, r.y, math.cos(r.yaw), math.sin(r.yaw)) for r in refs])
+        p_r = xycs[:, :2]
+        vec_R_r = xycs[:, [2, 3, 3, 2]] * np.array([1.0, 1.0, -1.0, 1.0])  # column-major vec R
         error = False
         try:
             v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
@@ -523,13 +525,14 @@ class SafeTwistController:
             w_best = self.branches._w[best]
             v_best = v[rows, best]
         extras = [{} for _ in range(N)]
+        cost_rows = [] if error else costs.tolist()
         for k in range(N):
             if not starts[k].contained:
                 extras[k] = {"start_margin": starts[k].margin}
             elif error:
                 extras[k] = {"error": "solver raised"}
             else:
-                extras[k] = {"branch_costs": dict(zip(SCREW_W_VALUES, costs[k].tolist(), strict=True))}
+                extras[k] = {"branch_costs": dict(zip(SCREW_W_VALUES, cost_rows[k], strict=True))}
         moving = []
         if len(found):
             certs = self._check_commands(A[found], b[found], w_best[found], v_best[found])

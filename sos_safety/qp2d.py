@@ -313,7 +313,17 @@ def solve_qp2(
 # angles; the only order-dependent difference is which of two tied circle candidates is reported.
 
 
-def _njit(signature: str | None = None):
+def _array(ndim: int, readonly: bool) -> numba.types.Array:
+    return numba.types.Array(numba.float64, ndim, "C", readonly=readonly)
+
+
+#: Kernel argument types: C-contiguous float64, inputs read-only (writable arrays convert to
+#: them, so one compiled signature takes both, e.g. a Polytope's frozen ``A``), outputs writable.
+RO1, RO2, RO3 = (_array(d, True) for d in (1, 2, 3))
+W1, W2, W3 = (_array(d, False) for d in (1, 2, 3))
+
+
+def _njit(signature=None):
     """``numba.njit(signature, cache=True, error_model="numpy")`` (IEEE results, no Python
     exceptions, for divisions by zero). With a signature the function is compiled when this
     module is imported, or loaded from numba's cache (``__pycache__`` beside this file, else
@@ -392,11 +402,15 @@ def _poly_roots(coef: np.ndarray, n: int, radius: np.ndarray, out: np.ndarray) -
 
 @_njit()
 def _circle_stationary_one(
-    H: np.ndarray, g: np.ndarray, r: float, phi: np.ndarray, coef: np.ndarray, roots: np.ndarray, radius: np.ndarray
+    H: np.ndarray, g: np.ndarray, r: float, unit: np.ndarray, coef: np.ndarray, roots: np.ndarray, radius: np.ndarray
 ) -> None:
-    """:func:`_circle_stationary` for one problem: the (up to 4) stationary angles into ``phi``
-    (NaN where absent), same quartic, same filter, same polish. ``coef``, ``roots`` (complex,
-    5 and 4) and ``radius`` (4) are scratch."""
+    """:func:`_circle_stationary` for one problem: the (up to 4) stationary angles, as the unit
+    vectors ``exp(i phi)``, into the complex ``unit`` (NaN where absent); same quartic, same
+    filter, same Newton polish on the angle and the same stopping rule. The angle is carried by
+    its unit vector (a step ``s`` multiplies it by ``exp(-i s)``), which spares the numpy path's
+    arctan2 and its complex exponential per step and per root, about half the cost of this
+    step; the two agree to rounding. ``coef``, ``roots`` (complex, 5 and 4) and ``radius`` (4)
+    are scratch."""
     c4 = r * (H[0, 1] + 0.5j * (H[0, 0] - H[1, 1]))
     c3 = g[1] + 1j * g[0]
     a4 = abs(c4)
@@ -404,7 +418,7 @@ def _circle_stationary_one(
     a3 = abs(c3)
     radius[:] = 1.0
     for k in range(4):
-        phi[k] = np.nan
+        unit[k] = complex(np.nan, np.nan)
     # Newton polygon of the moduli (|c4|, |c3|, 0, |c3|, |c4|): when |c3| > |c4| one root has
     # modulus about |c4| / |c3|, one |c3| / |c4| (the polynomial is self-inversive), two about 1.
     if a4 >= 1e-13 * scale:
@@ -424,27 +438,29 @@ def _circle_stationary_one(
         _poly_roots(coef, n, radius, roots)
         for k in range(n):
             z = roots[k]
-            if abs(abs(z) - 1.0) < 1e-4:
-                phi[k] = np.arctan2(z.imag, z.real)
+            az = abs(z)
+            if abs(az - 1.0) < 1e-4:
+                unit[k] = z / az
     for _ in range(3):
         big = 0.0
         for k in range(4):
-            if phi[k] != phi[k]:
+            e = unit[k]
+            if e.real != e.real:
                 continue
-            e = np.exp(1j * phi[k])
             q = c4 * (e * e)
             p = c3 * e
             d2 = -(2.0 * q + p).imag
             step = (q + p).real / d2 if abs(d2) > 1e-12 else 0.0
             step = min(max(step, -0.1), 0.1)
-            phi[k] = phi[k] - step
+            if step != 0.0:
+                unit[k] = e * complex(np.cos(step), -np.sin(step))
             if abs(step) > big:
                 big = abs(step)
         if big <= POLISH_STOP:
             break
 
 
-@_njit("void(f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8, f8[:, ::1], b1, f8[:, ::1], f8[::1])")
+@_njit(numba.void(RO3, RO2, RO3, RO2, numba.float64, numba.float64, RO2, numba.boolean, W2, W1))
 def _qp2_kernel(
     H: np.ndarray,
     g: np.ndarray,
@@ -465,7 +481,7 @@ def _qp2_kernel(
     gy = np.empty(m)
     hk = np.empty(m)
     nk = np.empty(m)  # |G_i|^2
-    phi = np.empty(4)
+    unit = np.empty(4, dtype=np.complex128)
     coef = np.empty(5, dtype=np.complex128)
     roots = np.empty(4, dtype=np.complex128)
     radius = np.empty(4)
@@ -534,11 +550,11 @@ def _qp2_kernel(
             else:
                 q = j - (n_cand - 8)
                 if q == 0:
-                    _circle_stationary_one(H[b], g[b], r, phi, coef, roots, radius)
+                    _circle_stationary_one(H[b], g[b], r, unit, coef, roots, radius)
                 if q < 4:
-                    if phi[q] != phi[q]:
+                    if unit[q].real != unit[q].real:
                         continue
-                    cx, cy = r * np.cos(phi[q]), r * np.sin(phi[q])
+                    cx, cy = r * unit[q].real, r * unit[q].imag
                 else:
                     cx, cy = r * _FIXED_POINTS[q - 4, 0], r * _FIXED_POINTS[q - 4, 1]
             norm = np.hypot(cx, cy)

@@ -394,6 +394,28 @@ def test_vector_filter_checks_its_env_and_actions():
 
 
 # ----------------------------------------------------------------------------------------------
+# The compiled branch rows against the numpy ones
+# ----------------------------------------------------------------------------------------------
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(SHAPES), st.sampled_from(sorted(CONFIGS)), st.integers(1, 9))
+def test_compiled_branch_rows_equal_the_numpy_ones(seed, name, config, n):
+    """ScrewBranches.branch_rows: the compiled pass (exact support tables: polygons, ellipse) and
+    the numpy reference compute the same sums of two products per entry, for stacked regions
+    padded to a common face count, with and without sweep sub-steps. Entries are of order
+    1 + |b| + the robot's radius; rounding differs by a few ulps of that (1e-13 leaves ~100x)."""
+    rng = np.random.default_rng(seed)
+    ctrl = controller(name, config)
+    _, regions = random_batch(shape(name), rng, n)
+    A, b = SafeTwistController._stack_regions(regions)
+    G, h = ctrl.branches.branch_rows(A, b)
+    G_ref, h_ref = ctrl.branches.branch_rows(A, b, backend="numpy")
+    assert G.shape == G_ref.shape and h.shape == h_ref.shape
+    tol = 1e-13 * (1.0 + np.abs(b).max() + shape(name).radius)
+    np.testing.assert_allclose(G, G_ref, rtol=0, atol=tol)
+    np.testing.assert_allclose(h, h_ref, rtol=0, atol=tol)
+
+
+# ----------------------------------------------------------------------------------------------
 # Large batches of the 2-D QP (redundant rows dropped, two passes)
 # ----------------------------------------------------------------------------------------------
 @settings(max_examples=25, deadline=None)
