@@ -26,7 +26,7 @@ from .certificates import SupportEvaluator
 from .certify import sampling_resolution, sweep_margin
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .kinematics import SCREW_W_VALUES, screw_rotation, screw_translation_matrix
-from .qp2d import RO1, RO2, RO3, W2, W3, _njit, pinv2, solve_qp2_batch
+from .qp2d import RO1, RO2, RO3, W1, W2, W3, _njit, _qp2_solve, pinv2, solve_qp2_batch
 
 #: the branch steps of each row block (read-only int64 table)
 I2 = numba.types.Array(numba.int64, 2, "C", readonly=True)
@@ -118,8 +118,12 @@ class ScrewBranches:
         QM = cfg.Q_p @ M
         self._H = M.transpose(0, 2, 1) @ QM  # (3, 2, 2), constant per branch
         self._H_pinv = pinv2(self._H)
-        self._QM = QM
+        self._QM = np.ascontiguousarray(QM, dtype=np.float64)
+        self._H = np.ascontiguousarray(self._H, dtype=np.float64)
+        self._H_pinv = np.ascontiguousarray(self._H_pinv, dtype=np.float64)
         self._vec_R_end = np.array([self.R_end[w].reshape(-1, order="F") for w in SCREW_W_VALUES])  # (3, 4)
+        self._Q_p = np.ascontiguousarray(cfg.Q_p, dtype=np.float64)
+        self._Q_R = np.ascontiguousarray(cfg.Q_R, dtype=np.float64)
         self._w = np.array(SCREW_W_VALUES)
 
     def constraints(self, region: Polytope) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -168,7 +172,7 @@ class ScrewBranches:
         ]
 
     def solve_arrays(
-        self, A: np.ndarray, b: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray
+        self, A: np.ndarray, b: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray, backend: str = "numba"
     ) -> tuple[np.ndarray, np.ndarray]:
         """The three branch programs of ``N`` scenarios in one vectorized solve.
 
@@ -176,9 +180,37 @@ class ScrewBranches:
         padded by repeating one of its rows), ``p_r (N, 2)`` and ``vec_R_r (N, 4)`` (column-major
         ``vec R_r``): the references. Returns ``v (N, 3, 2)`` (NaN where a branch is infeasible)
         and the costs ``J (N, 3)`` (``inf`` there), branches in the order of ``SCREW_W_VALUES``.
+
+        ``backend="numba"`` (default): the rows by :meth:`branch_rows`, then one compiled call
+        (:func:`_branch_qp_kernel`: the linear terms, the unconstrained minimizers, the constant
+        costs and the 2-D QPs of :func:`sos_safety.qp2d._qp2_solve`), two calls in all where the
+        numpy path makes ~25 (the fixed cost of a single solve). ``"numpy"``: the vectorized
+        reference, :func:`~sos_safety.qp2d.solve_qp2_batch` with ``backend="numpy"``.
         """
+        if backend not in ("numba", "numpy"):
+            raise ValueError(f'backend must be "numba" or "numpy", got {backend!r}')
         N, m = b.shape
-        G, h = self.branch_rows(A, b)
+        G, h = self.branch_rows(A, b, backend)
+        if backend == "numba":
+            v = np.empty((N * 3, 2))
+            J = np.empty(N * 3)
+            _branch_qp_kernel(
+                np.ascontiguousarray(G, dtype=np.float64),
+                np.ascontiguousarray(h, dtype=np.float64),
+                np.ascontiguousarray(p_r, dtype=np.float64),
+                np.ascontiguousarray(vec_R_r, dtype=np.float64),
+                self._QM,
+                self._H,
+                self._H_pinv,
+                self._vec_R_end,
+                self._Q_p,
+                self._Q_R,
+                float(self.v_limit),
+                0.4 * FEASIBILITY_SHRINK,
+                v,
+                J,
+            )
+            return v.reshape(N, 3, 2), J.reshape(N, 3)
         g = -(p_r[:, None, None, :] @ self._QM)[:, :, 0, :]  # (N, 3, 2): -(Q_p M)^T p_r
         x0 = -(g[:, :, None, :] @ self._H_pinv)[:, :, 0, :]  # -pinv(H) g (H symmetric)
         e_R = self._vec_R_end - vec_R_r[:, None, :]  # (N, 3, 4)
@@ -186,7 +218,14 @@ class ScrewBranches:
         c = ((p_r @ Q_p) * p_r).sum(axis=1)[:, None] + ((e_R @ Q_R) * e_R).sum(axis=2)
         H = self._H if N == 1 else np.tile(self._H, (N, 1, 1))
         v, f = solve_qp2_batch(
-            H, g.reshape(N * 3, 2), G, h, self.v_limit, 0.4 * FEASIBILITY_SHRINK, x0=x0.reshape(N * 3, 2)
+            H,
+            g.reshape(N * 3, 2),
+            G,
+            h,
+            self.v_limit,
+            0.4 * FEASIBILITY_SHRINK,
+            x0=x0.reshape(N * 3, 2),
+            backend="numpy",
         )
         return v.reshape(N, 3, 2), f.reshape(N, 3) + c
 
@@ -292,3 +331,56 @@ def _branch_rows_kernel(
                     G[row, col, 0] = a0 * M[s, 0, 0] + a1 * M[s, 1, 0]
                     G[row, col, 1] = a0 * M[s, 0, 1] + a1 * M[s, 1, 1]
                     h[row, col] = b[n, i] - margin[s] - hA
+
+
+@_njit(numba.void(RO3, RO2, RO2, RO2, RO3, RO3, RO3, RO2, RO2, RO2, numba.float64, numba.float64, W2, W1))
+def _branch_qp_kernel(
+    G: np.ndarray,
+    h: np.ndarray,
+    p_r: np.ndarray,
+    vec_R_r: np.ndarray,
+    QM: np.ndarray,
+    H: np.ndarray,
+    H_pinv: np.ndarray,
+    vec_R_end: np.ndarray,
+    Q_p: np.ndarray,
+    Q_R: np.ndarray,
+    r: float,
+    feas_tol: float,
+    v_out: np.ndarray,
+    J_out: np.ndarray,
+) -> None:
+    """The rest of :meth:`ScrewBranches.solve_arrays` after the rows ``G (3N, ., 2)``,
+    ``h (3N, .)``, for references ``p_r (N, 2)``, ``vec_R_r (N, 4)``: per scenario ``n`` and
+    branch ``k`` (row ``3 n + k``) the same quantities as the numpy path, ``g = -(Q_p M_k)^T p_r``,
+    ``x0 = -pinv(H_k) g``, ``c = p_r^T Q_p p_r + e_R^T Q_R e_R`` with ``e_R = vec R_k - vec R_r``,
+    then the 2-D QP (:func:`sos_safety.qp2d._qp2_solve`); ``v_out (3N, 2)``, ``J_out (3N,)`` =
+    its value plus ``c`` (``inf`` where infeasible)."""
+    N = p_r.shape[0]
+    Hs = np.empty((3 * N, 2, 2))
+    g = np.empty((3 * N, 2))
+    x0 = np.empty((3 * N, 2))
+    c = np.empty(3 * N)
+    for n in range(N):
+        p0, p1 = p_r[n, 0], p_r[n, 1]
+        cp = 0.0
+        for j in range(2):
+            cp += (p0 * Q_p[0, j] + p1 * Q_p[1, j]) * p_r[n, j]
+        for k in range(3):
+            row = 3 * n + k
+            Hs[row] = H[k]
+            g0 = -(p0 * QM[k, 0, 0] + p1 * QM[k, 1, 0])
+            g1 = -(p0 * QM[k, 0, 1] + p1 * QM[k, 1, 1])
+            g[row, 0], g[row, 1] = g0, g1
+            x0[row, 0] = -(g0 * H_pinv[k, 0, 0] + g1 * H_pinv[k, 1, 0])
+            x0[row, 1] = -(g0 * H_pinv[k, 0, 1] + g1 * H_pinv[k, 1, 1])
+            cR = 0.0
+            for j in range(4):
+                eQ = 0.0
+                for i in range(4):
+                    eQ += (vec_R_end[k, i] - vec_R_r[n, i]) * Q_R[i, j]
+                cR += eQ * (vec_R_end[k, j] - vec_R_r[n, j])
+            c[row] = cp + cR
+    _qp2_solve(Hs, g, G, h, r, feas_tol, x0, True, v_out, J_out)
+    for row in range(3 * N):
+        J_out[row] = J_out[row] + c[row]

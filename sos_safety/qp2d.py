@@ -15,8 +15,14 @@ unique. So the optimum is among these candidates, which are enumerated in closed
 
 The feasible candidate of least ``f`` is the global minimum: no iteration, no optimality
 tolerance, only a feasibility tolerance. Problems are solved in batches (the controller's three
-screw branches share one call), which keeps the number of numpy calls, the real cost at this
-size, small.
+screw branches share one call).
+
+Two implementations of the same enumeration and selection rule: a compiled numba kernel
+(:func:`_qp2_kernel`, the default), one problem after the other with no temporaries, and the
+vectorized numpy passes (``backend="numpy"``), kept as the reference the kernel is tested
+against. At this size the numpy path's cost is its ~150 calls of ~1 us each; the kernel's is the
+arithmetic. The kernel is compiled when this module is imported (numba's on-disk cache makes
+later imports fast), never inside a solve.
 """
 
 from __future__ import annotations
@@ -460,8 +466,8 @@ def _circle_stationary_one(
             break
 
 
-@_njit(numba.void(RO3, RO2, RO3, RO2, numba.float64, numba.float64, RO2, numba.boolean, W2, W1))
-def _qp2_kernel(
+@_njit()
+def _qp2_solve(
     H: np.ndarray,
     g: np.ndarray,
     G: np.ndarray,
@@ -475,7 +481,8 @@ def _qp2_kernel(
 ) -> None:
     """:func:`solve_qp2_batch` for ``B`` problems, one after the other: candidates in the order
     of :func:`candidates`, each pulled onto the disk, checked and evaluated as it is made; the
-    first of least value wins (``np.argmin``'s tie-breaking)."""
+    first of least value wins (``np.argmin``'s tie-breaking). Typed by its callers (the kernel
+    below, and the branch solve of :mod:`sos_safety.branches`)."""
     B, m = G.shape[0], G.shape[1]
     gx = np.empty(m)
     gy = np.empty(m)
@@ -576,6 +583,23 @@ def _qp2_kernel(
         f_out[b] = best
         v_out[b, 0] = bx
         v_out[b, 1] = by
+
+
+@_njit(numba.void(RO3, RO2, RO3, RO2, numba.float64, numba.float64, RO2, numba.boolean, W2, W1))
+def _qp2_kernel(
+    H: np.ndarray,
+    g: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    r: float,
+    feas_tol: float,
+    x0: np.ndarray,
+    has_x0: bool,
+    v_out: np.ndarray,
+    f_out: np.ndarray,
+) -> None:
+    """:func:`_qp2_solve` compiled at import for C-contiguous float64 arrays (see _njit)."""
+    _qp2_solve(H, g, G, h, r, feas_tol, x0, has_x0, v_out, f_out)
 
 
 def _f64(a: np.ndarray) -> np.ndarray:

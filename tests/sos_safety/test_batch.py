@@ -415,6 +415,28 @@ def test_compiled_branch_rows_equal_the_numpy_ones(seed, name, config, n):
     np.testing.assert_allclose(h, h_ref, rtol=0, atol=tol)
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(SHAPES), st.sampled_from(sorted(CONFIGS)), st.integers(1, 9))
+def test_compiled_branch_solve_equals_the_numpy_one(seed, name, config, n):
+    """ScrewBranches.solve_arrays: the compiled path (rows, linear terms, constant costs and the
+    2-D QPs in two calls) against the numpy reference (numpy rows and solve_qp2_batch with
+    backend="numpy"). The branch Hessians M^T Q_p M are positive definite (M invertible), so
+    each branch's minimizer is unique and both paths return it, up to rounding (EQ)."""
+    rng = np.random.default_rng(seed)
+    ctrl = controller(name, config)
+    refs, regions = random_batch(shape(name), rng, n)
+    A, b = SafeTwistController._stack_regions(regions)
+    p_r = np.array([r.translation for r in refs])
+    vec_R_r = np.array([r.rotation.reshape(-1, order="F") for r in refs])
+    v, J = ctrl.branches.solve_arrays(A, b, p_r, vec_R_r)
+    v_ref, J_ref = ctrl.branches.solve_arrays(A, b, p_r, vec_R_r, backend="numpy")
+    np.testing.assert_array_equal(np.isfinite(J), np.isfinite(J_ref))
+    fin = np.isfinite(J_ref)
+    assert np.all(np.isnan(v[~fin]))
+    np.testing.assert_allclose(J[fin], J_ref[fin], rtol=EQ, atol=EQ)
+    np.testing.assert_allclose(v[fin], v_ref[fin], rtol=0, atol=EQ)
+
+
 # ----------------------------------------------------------------------------------------------
 # Large batches of the 2-D QP (redundant rows dropped, two passes)
 # ----------------------------------------------------------------------------------------------
