@@ -287,7 +287,9 @@ class SafeTwistController:
     by the shape's dimension).
 
     Build once per robot and configuration (programs are compiled lazily and cached by number
-    of faces), then call :meth:`solve` every control step.
+    of faces), then call :meth:`solve` every control step. The planar fast path's numba kernels
+    (:mod:`sos_safety.qp2d`, :mod:`sos_safety.branches`) are compiled when the package is
+    imported (or loaded from numba's on-disk cache), so no control step waits for the compiler.
     """
 
     def __init__(self, robot: Shape, config: ControllerConfig | None = None):
@@ -503,8 +505,8 @@ class SafeTwistController:
         certificates (the batched safety filter has them already)."""
         N = len(refs)
         start_margin = np.array([c.margin for c in starts])
-        # (x, y, cos, sin) of every reference in one array: Pose2D.translation and .rotation
-        # (math.cos / math.sin, so the same numbers) build two small arrays per reference
+        # (x, y, cos yaw, sin yaw) of every reference in one array: the numbers of
+        # Pose2D.translation and .rotation (math.cos, math.sin) without two arrays per reference
         xycs = np.array([(r.x, r.y, math.cos(r.yaw), math.sin(r.yaw)) for r in refs])
         p_r = xycs[:, :2]
         vec_R_r = xycs[:, [2, 3, 3, 2]] * np.array([1.0, 1.0, -1.0, 1.0])  # column-major vec R
