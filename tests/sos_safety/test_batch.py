@@ -394,6 +394,50 @@ def test_vector_filter_checks_its_env_and_actions():
 
 
 # ----------------------------------------------------------------------------------------------
+# The compiled branch rows against the numpy ones
+# ----------------------------------------------------------------------------------------------
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(SHAPES), st.sampled_from(sorted(CONFIGS)), st.integers(1, 9))
+def test_compiled_branch_rows_equal_the_numpy_ones(seed, name, config, n):
+    """ScrewBranches.branch_rows: the compiled pass (exact support tables: polygons, ellipse) and
+    the numpy reference compute the same sums of two products per entry, for stacked regions
+    padded to a common face count, with and without sweep sub-steps. Entries are of order
+    1 + |b| + the robot's radius; rounding differs by a few ulps of that (1e-13 leaves ~100x)."""
+    rng = np.random.default_rng(seed)
+    ctrl = controller(name, config)
+    _, regions = random_batch(shape(name), rng, n)
+    A, b = SafeTwistController._stack_regions(regions)
+    G, h = ctrl.branches.branch_rows(A, b)
+    G_ref, h_ref = ctrl.branches.branch_rows(A, b, backend="numpy")
+    assert G.shape == G_ref.shape and h.shape == h_ref.shape
+    tol = 1e-13 * (1.0 + np.abs(b).max() + shape(name).radius)
+    np.testing.assert_allclose(G, G_ref, rtol=0, atol=tol)
+    np.testing.assert_allclose(h, h_ref, rtol=0, atol=tol)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(SHAPES), st.sampled_from(sorted(CONFIGS)), st.integers(1, 9))
+def test_compiled_branch_solve_equals_the_numpy_one(seed, name, config, n):
+    """ScrewBranches.solve_arrays: the compiled path (rows, linear terms, constant costs and the
+    2-D QPs in two calls) against the numpy reference (numpy rows and solve_qp2_batch with
+    backend="numpy"). The branch Hessians M^T Q_p M are positive definite (M invertible), so
+    each branch's minimizer is unique and both paths return it, up to rounding (EQ)."""
+    rng = np.random.default_rng(seed)
+    ctrl = controller(name, config)
+    refs, regions = random_batch(shape(name), rng, n)
+    A, b = SafeTwistController._stack_regions(regions)
+    p_r = np.array([r.translation for r in refs])
+    vec_R_r = np.array([r.rotation.reshape(-1, order="F") for r in refs])
+    v, J = ctrl.branches.solve_arrays(A, b, p_r, vec_R_r)
+    v_ref, J_ref = ctrl.branches.solve_arrays(A, b, p_r, vec_R_r, backend="numpy")
+    np.testing.assert_array_equal(np.isfinite(J), np.isfinite(J_ref))
+    fin = np.isfinite(J_ref)
+    assert np.all(np.isnan(v[~fin]))
+    np.testing.assert_allclose(J[fin], J_ref[fin], rtol=EQ, atol=EQ)
+    np.testing.assert_allclose(v[fin], v_ref[fin], rtol=0, atol=EQ)
+
+
+# ----------------------------------------------------------------------------------------------
 # Large batches of the 2-D QP (redundant rows dropped, two passes)
 # ----------------------------------------------------------------------------------------------
 @settings(max_examples=25, deadline=None)
@@ -401,9 +445,10 @@ def test_vector_filter_checks_its_env_and_actions():
 def test_large_qp_batches_equal_one_problem_at_a_time(seed, B, m):
     """Batches of at least qp2d._SPLIT_MIN_BATCH problems drop the rows no point of the disk can
     violate and may be split by their kept-row counts; each result must be the one the problem
-    gets alone (solve_qp2, one pass with all rows, itself checked against cvxpy in
-    test_qp2d.py). Most rows are far (redundant), some problems have many cutting rows, some
-    are infeasible (a row that the whole disk violates)."""
+    gets alone (solve_qp2 with backend="numpy", one pass with all rows, itself checked against
+    cvxpy in test_qp2d.py); the compiled kernel, which drops the rows of each problem, too.
+    Most rows are far (redundant), some problems have many cutting rows, some are infeasible (a
+    row that the whole disk violates)."""
     from sos_safety.qp2d import _SPLIT_MIN_BATCH, solve_qp2, solve_qp2_batch
 
     assert B >= _SPLIT_MIN_BATCH
@@ -420,15 +465,18 @@ def test_large_qp_batches_equal_one_problem_at_a_time(seed, B, m):
     if m:
         bad = rng.random(B) < 0.05  # some infeasible: a row that every point of the disk violates
         h[bad, 0] = -2.0 * r * np.linalg.norm(G[bad, 0], axis=1)
-    v, f = solve_qp2_batch(H, g, G, h, r, 4e-10)
-    for k in range(B):
-        vk, fk = solve_qp2(H[k], g[k], G[k], h[k], r, 4e-10)
-        if vk is None:
-            assert np.isinf(f[k]) and np.all(np.isnan(v[k]))
-        else:
-            # the same candidate by the same formulas: equal up to the order of sums
-            assert abs(f[k] - fk) <= EQ * max(1.0, abs(fk))
-            np.testing.assert_allclose(v[k], vk, rtol=0, atol=EQ)
+    # the numpy reference path (which splits and drops rows) and the compiled kernel (which
+    # drops rows per problem), each against the numpy path one problem at a time
+    for backend in ("numpy", "numba"):
+        v, f = solve_qp2_batch(H, g, G, h, r, 4e-10, backend=backend)
+        for k in range(B):
+            vk, fk = solve_qp2(H[k], g[k], G[k], h[k], r, 4e-10, backend="numpy")
+            if vk is None:
+                assert np.isinf(f[k]) and np.all(np.isnan(v[k]))
+            else:
+                # the same candidate by the same formulas: equal up to the order of sums
+                assert abs(f[k] - fk) <= EQ * max(1.0, abs(fk))
+                np.testing.assert_allclose(v[k], vk, rtol=0, atol=EQ)
 
 
 def test_vector_filter_with_disabled_autoreset_resets_only_the_masked_envs():
