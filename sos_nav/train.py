@@ -59,6 +59,16 @@ def run_arm(job: dict) -> dict:
         out_dir=job["out_dir"],
     )
     summary = evaluate(run.model, task, job["filtered"], n_episodes=job["eval_episodes"], first_seed=job["eval_seed"])
+    # The policy as trained (actions sampled) on the same forests: a deterministic policy can
+    # settle where its mean action is one the filter holds at zero.
+    sampled = evaluate(
+        run.model,
+        task,
+        job["filtered"],
+        n_episodes=job["eval_episodes"],
+        first_seed=job["eval_seed"],
+        deterministic=False,
+    )
     return {
         "arm": arm_name(job["filtered"]),
         "filtered": job["filtered"],
@@ -71,6 +81,7 @@ def run_arm(job: dict) -> dict:
         "train_failures": run.failures,
         "episodes": [asdict(e) for e in run.episodes],
         "eval": summary.as_dict(),
+        "eval_sampled": sampled.as_dict(),
         "eval_rows": summary.rows,
         "eval_trajectories": summary.trajectories,
         "path": str(run.path),
@@ -88,6 +99,8 @@ def _summary_row(result: dict) -> dict:
         "train_uncertified": result["train_uncertified"],
         "eval_episodes": e["episodes"],
         "eval_success_rate": round(e["success_rate"], 3),
+        "eval_success_rate_sampled": round(result["eval_sampled"]["success_rate"], 3),
+        "eval_collisions_sampled": result["eval_sampled"]["collisions"],
         "eval_collisions": e["collisions"],
         "eval_collision_episodes": e["collision_episodes"],
         "eval_return": f"{e['mean_return']:.2f} +- {e['std_return']:.2f}",
@@ -108,7 +121,8 @@ def _markdown(algo: str, rows: list[dict], command: str, task_text: str) -> str:
         markdown_table(rows),
         "",
         "Success: the goal reached with zero collisions. Collisions: contact onsets (a contact ends the",
-        "episode). Evaluation uses the deterministic policy on forests the agents never trained on.",
+        "episode). Evaluation uses the deterministic policy on forests the agents never trained on;",
+        "the `_sampled` columns the same policy with its actions sampled (as in training), same forests.",
         "",
         "![learning curves](learning_curves.png)",
         "",

@@ -24,6 +24,7 @@ def test_train_rl_reports_both_arms_side_by_side(tmp_path):
     assert [r["arm"] for r in rows] == ["filtered", "unfiltered"]
     filtered = rows[0]
     assert filtered["train_collisions"] == 0 and filtered["eval_collisions"] == 0 and filtered["eval_uncertified"] == 0
+    assert filtered["eval_collisions_sampled"] == 0
     run_dir = tmp_path / "t"
     for name in ("report.md", "summary.csv", "report.csv", "learning_curves.png", "eval_trajectories.png"):
         assert (run_dir / name).stat().st_size > 0, name
@@ -33,6 +34,18 @@ def test_train_rl_reports_both_arms_side_by_side(tmp_path):
     assert (run_dir / "ppo_filtered" / "model.zip").is_file() and (run_dir / "ppo_unfiltered" / "config.json").is_file()
     report = (run_dir / "report.md").read_text()
     assert "| filtered |" in report and "| unfiltered |" in report
+
+
+def test_train_rl_on_the_batched_vector_env(tmp_path):
+    argv = [
+        "--filter", "on", "--vec-env", "vector", "--num-envs", "2", "--timesteps", "128", "--eval-episodes", "1",
+        "--length", "8", "--max-episode-steps", "30", "--hp", "n_steps=32", "--hp", "batch_size=32",
+        "--hp", "n_epochs=1", "--hp", "net_arch=16,16", "--out", str(tmp_path), "--name", "v", "--no-progress",
+    ]  # fmt: skip
+    (row,) = train_rl.main(argv)
+    assert row["arm"] == "filtered" and row["timesteps"] >= 128 and row["train_episodes"] >= 2
+    assert row["train_collisions"] == 0 and row["train_uncertified"] == 0 and row["eval_uncertified"] == 0
+    assert "2 envs (vector)" in (tmp_path / "v" / "report.md").read_text()
 
 
 def test_train_rl_rejects_unknown_hyperparameters(tmp_path, capsys):
