@@ -149,6 +149,13 @@ PARTS: tuple[Part, ...] = (
         0.5,
     ),
     Part(
+        "scale",
+        "speed at scale in one run: the vector env bare and filtered, the planar solve, solve_batch, the SE(3) solve",
+        ("scripts/bench_scale.py", "--num-envs", "32", "--blocks", "5", "--scenarios", "200", "--out", "{out}"),
+        ("bench_scale.md",),
+        8,
+    ),
+    Part(
         "filter",
         "the safety filter's cost against the bare controller",
         ("scripts/bench_filter.py", "--steps", "3000", "--seeds", "3", "--out", "{out}"),

@@ -42,7 +42,7 @@ class ForestTask:
     max_episode_steps: int = 400
     lidar_sectors: int = 36
     robot: str = "rectangle"
-    correction_penalty: float = 0.05
+    correction_penalty: float = 0.2
     extra_env_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def env_kwargs(self) -> dict[str, Any]:
