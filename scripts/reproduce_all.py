@@ -231,13 +231,13 @@ PARTS: tuple[Part, ...] = (
     ),
     Part(
         "ppo",
-        "PPO with and without the filter (both arms in parallel)",
+        "PPO with and without the filter on the batched vector env (8 worlds per arm, one arm after the other)",
         (
-            "sos-nav", "train", "--algo", "ppo", "--timesteps", "200000", "--parallel", "--out", "{out}/rl",
-            "--no-progress",
+            "sos-nav", "train", "--algo", "ppo", "--timesteps", "300000", "--vec-env", "vector", "--num-envs", "8",
+            "--out", "{out}/rl", "--no-progress",
         ),  # fmt: skip
         ("rl/ppo_forest/report.md",),
-        15,
+        20,
     ),
 )
 BY_NAME = {part.name: part for part in PARTS}
