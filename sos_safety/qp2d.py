@@ -42,27 +42,6 @@ _FIXED_POINTS = np.stack([np.cos(_FIXED_PHI), np.sin(_FIXED_PHI)], axis=1)
 POLISH_STOP = 1e-14
 
 
-def _eigvals(a: np.ndarray) -> np.ndarray:
-    """Eigenvalues of a stack of finite complex matrices: numpy's LAPACK gufunc itself where
-    available (``np.linalg.eigvals`` adds about 10 us of checks per call, a fifth of the circle
-    step), else ``np.linalg.eigvals``. The companion matrices here are finite by construction."""
-    if _EIGVALS_UFUNC is None:
-        return np.linalg.eigvals(a)
-    with np.errstate(invalid="ignore"):
-        z = _EIGVALS_UFUNC(a, signature="D->D")
-    if np.isnan(z.real).any():  # LAPACK did not converge: fail as np.linalg.eigvals does
-        raise np.linalg.LinAlgError("Eigenvalues did not converge")
-    return z
-
-
-try:  # numpy >= 1.26 and 2.x ship it under this name; nothing depends on it otherwise
-    from numpy.linalg import _umath_linalg
-
-    _EIGVALS_UFUNC = _umath_linalg.eigvals
-except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
-    _EIGVALS_UFUNC = None
-
-
 @lru_cache(maxsize=64)
 def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(m, 1)
@@ -109,7 +88,7 @@ def _circle_stationary(H: np.ndarray, g: np.ndarray, r: float) -> np.ndarray:
     comp[:, 0, 2] = -c3.conj() / lead  # c1 = conj(c3)
     comp[:, 0, 3] = -c4.conj() / lead  # c0 = conj(c4)
     comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
-    z = _eigvals(comp)
+    z = np.linalg.eigvals(comp)
     phi = np.arctan2(z.imag, z.real)
     phi[np.abs(np.abs(z) - 1.0) >= 1e-4] = np.nan
     # Newton polish on f'(phi) / (2r) = Re(c4 e^{2i phi} + c3 e^{i phi}), whose derivative is
