@@ -45,10 +45,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sos_safety import ConfigError, InputError, Pose2D
+from sos_safety import InputError, Pose2D
 
-from .lidar import LidarScan
-from .options import check_number
+from .lidar import BeamPattern, LidarScan
 from .scene import OBSTACLE_HEIGHT, TRUNK_HEIGHT
 from .world_map import WorldMap
 
@@ -230,7 +229,7 @@ def _pad(rows: Sequence[np.ndarray], cols: int) -> tuple[np.ndarray, np.ndarray]
     return out, valid
 
 
-class AnalyticLidar:
+class AnalyticLidar(BeamPattern):
     """The closed-form counterpart of :class:`envs.lidar.Lidar` (same arguments but the client,
     same beams, same ``scan(pose, rng)`` -> :class:`~envs.lidar.LidarScan`, same noise: one
     ``rng.normal`` draw of ``n_beams`` values per scan, only when ``noise_std > 0``).
@@ -248,19 +247,7 @@ class AnalyticLidar:
         height: float = 0.2,
         noise_std: float = 0.0,
     ):
-        if not isinstance(n_beams, int) or isinstance(n_beams, bool) or n_beams < 3:
-            raise ConfigError(f"lidar_beams must be an integer >= 3, got {n_beams!r}")
-        self.n_beams = n_beams
-        self.fov = fov = check_number("lidar_fov", fov, maximum=2.0 * math.pi)
-        self.max_range = check_number("lidar_range", max_range)
-        self.noise_std = check_number("lidar_noise", noise_std, allow_zero=True)
-        self.height = float(height)
-        full = math.isclose(fov, 2.0 * math.pi)
-        self.angles = (
-            np.arange(n_beams) * (fov / n_beams) - math.pi if full else np.linspace(-fov / 2, fov / 2, n_beams)
-        )
-        self.beam_spacing = fov / n_beams if full else fov / (n_beams - 1)
-        self._dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+        super().__init__(n_beams=n_beams, fov=fov, max_range=max_range, height=height, noise_std=noise_std)
         self._static_disks = np.zeros((0, 3))
         self._boxes = np.zeros((0, 5))
         self._mover_disks = np.zeros((0, 3))
@@ -302,14 +289,6 @@ class AnalyticLidar:
     def ray_directions(self, pose: Pose2D) -> np.ndarray:
         """``(n_beams, 2)`` world-frame beam directions at ``pose``."""
         return self._dirs @ pose.rotation.T
-
-    def finish(self, ranges: np.ndarray, hit: np.ndarray, rng: np.random.Generator | None) -> LidarScan:
-        """Noise and hit points, exactly as :meth:`envs.lidar.Lidar.scan` does them."""
-        if self.noise_std > 0 and rng is not None:
-            noisy = ranges + rng.normal(0.0, self.noise_std, self.n_beams)
-            ranges = np.where(hit, np.clip(noisy, 0.0, self.max_range), ranges)
-        points = self._dirs[hit] * ranges[hit, None]
-        return LidarScan(ranges, hit, self.angles, points)
 
     def scan(self, pose: Pose2D, rng: np.random.Generator | None = None) -> LidarScan:
         """Cast all beams from ``pose`` (world frame)."""
