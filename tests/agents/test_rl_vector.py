@@ -120,3 +120,20 @@ def test_task_vector_env_rows_are_the_single_task_envs(filtered):
         vec.close()
         for env in singles:
             env.close()
+
+
+def test_sac_trains_on_the_batched_filtered_stack():
+    """SB3's off-policy path (replay buffer, several envs) through the adapter: episodes are
+    recorded from VecMonitor and no filtered training step collides or goes uncertified."""
+    from dataclasses import replace
+
+    from agents.rl import ForestTask, algo_config, train
+
+    task = replace(ForestTask(), length=8.0, max_episode_steps=30)
+    hparams = algo_config("sac", learning_starts=50, buffer_size=1000, batch_size=32, net_arch=(16, 16))
+    run = train(
+        "sac", True, task=task, hyperparameters=hparams, timesteps=200, n_envs=2, vec_env="vector", progress=False
+    )
+    assert run.timesteps >= 200 and len(run.episodes) >= 2
+    assert all(e.length <= 30 for e in run.episodes)
+    assert run.collisions == 0 and run.uncertified == 0
