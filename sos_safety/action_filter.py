@@ -18,6 +18,11 @@ proposal's own speed: the program's certified set is a slightly smaller inner ap
 (by at most ``(v_limit - |v_hat|) theta^2 / 2`` metres per face, 0.1 mm at 50 Hz), so the
 returned command is optimal over that set, not over everything the check accepts.
 
+A 3D robot (:class:`~sos_safety.Box`, :class:`~sos_safety.Ellipsoid`, ...) is filtered the same
+way with twists ``(omega_x, omega_y, omega_z, v_x, v_y, v_z)``, ``T_r = exp(dt V)`` on SE(3) and the
+SE(3) program; with ``certify_sweep`` the whole helix of every command is certified from its end
+pose's margin (:func:`sos_safety.certify.certify_twist`).
+
 Step 1 matters for filtering: the screw set of the program only contains yaw rates ``0`` and
 ``+-omega_max``, so without it every proposal with another yaw rate would be changed even in
 open space. ``pass_through=False`` disables it (every command then comes from the program).
@@ -35,9 +40,10 @@ import numpy as np
 
 from .certify import certify, certify_twist, certify_twists
 from .controller import ControllerConfig, SafeTwistController, Solution
-from .exceptions import ConfigError, InputError
+from .exceptions import InputError
 from .geometry import Polytope, Shape
 from .kinematics import se2_exp
+from .kinematics3d import se3_exp
 
 logger = logging.getLogger(__name__)
 
@@ -50,7 +56,7 @@ class FilterResult:
     """What the safety filter did with one proposed twist.
 
     Attributes:
-        action: the twist to execute ``(v_x, v_y, omega_z)``, float64.
+        action: the twist to execute ``(v_x, v_y, omega_z)`` (3D: ``(omega, v)``), float64.
         proposed: the proposal after clipping to the action bounds (if any were given).
         active: the filter changed the command (``action != proposed``).
         correction: Euclidean norm of ``action - proposed``.
@@ -80,13 +86,14 @@ class FilterResult:
         return self.status == "failed"
 
 
-def _as_twist(twist: object) -> np.ndarray:
+def _as_twist(twist: object, dim: int = 2) -> np.ndarray:
+    n, names = (3, "(v_x, v_y, omega_z)") if dim == 2 else (6, "(omega_x, omega_y, omega_z, v_x, v_y, v_z)")
     try:
         a = np.array(twist, dtype=float).reshape(-1)  # a copy: results must not alias the caller's buffer
     except (TypeError, ValueError) as exc:
-        raise InputError(f"twist must be a numeric (v_x, v_y, omega_z), got {twist!r}") from exc
-    if a.shape != (3,):
-        raise InputError(f"twist must have shape (3,) = (v_x, v_y, omega_z), got shape {a.shape}")
+        raise InputError(f"twist must be a numeric {names}, got {twist!r}") from exc
+    if a.shape != (n,):
+        raise InputError(f"twist must have shape ({n},) = {names}, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise InputError(f"twist contains NaN or inf: {a}")
     return a
@@ -113,22 +120,19 @@ class ActionCertifier:
         low: np.ndarray | None = None,
         high: np.ndarray | None = None,
     ):
-        if isinstance(robot, Shape) and robot.dim != 2:
-            raise ConfigError(
-                "ActionCertifier filters planar twists (v_x, v_y, omega_z): give a planar shape; "
-                "3D robots use SafeTwistController directly"
-            )
         self.controller = SafeTwistController(robot, config)
         self.robot, self.config = self.controller.robot, self.controller.config
+        self.dim = self.robot.dim
+        n = 3 if self.dim == 2 else 6
         self.pass_through = bool(pass_through)
-        self.low = None if low is None else np.asarray(low, dtype=float).reshape(3)
-        self.high = None if high is None else np.asarray(high, dtype=float).reshape(3)
+        self.low = None if low is None else np.asarray(low, dtype=float).reshape(n)
+        self.high = None if high is None else np.asarray(high, dtype=float).reshape(n)
         cfg = self.config
         self._substeps = cfg.sweep_substeps if cfg.certify_sweep else None
 
     def __call__(self, region: Polytope, twist: object) -> FilterResult:
         t0 = time.perf_counter()
-        a = _as_twist(twist)
+        a = _as_twist(twist, self.dim)
         if self.low is not None:
             a = np.maximum(a, self.low)
         if self.high is not None:
@@ -144,7 +148,7 @@ class ActionCertifier:
                 certified, margin = start.contained, start.margin
             except Exception:
                 certified, margin = False, -math.inf
-            return self._result(np.zeros(3), a, certified, "failed", t0, margin, None)
+            return self._result(np.zeros_like(a), a, certified, "failed", t0, margin, None)
 
     def _filter(self, region: Polytope, a: np.ndarray, t0: float) -> FilterResult:
         cfg = self.config
@@ -154,7 +158,8 @@ class ActionCertifier:
             if cert.contained and cert.margin >= cfg.margin:
                 return self._result(a, a, True, "passed", t0, cert.margin, None)
         # The start is certified once per step: the program reuses it.
-        sol = self.controller._solve_from(se2_exp(a, cfg.dt), region, start, t0)
+        reference = se2_exp(a, cfg.dt) if self.dim == 2 else se3_exp(a, cfg.dt)
+        sol = self.controller._solve_from(reference, region, start, t0)
         status = "failed" if "error" in sol.extras else sol.status
         return self._result(sol.twist, a, sol.certified, status, t0, sol.margin, sol)
 
@@ -178,10 +183,13 @@ class ActionCertifier:
             arr = np.array(twists, dtype=float)
         except (TypeError, ValueError) as exc:
             raise InputError(f"twists must be numeric, shape (N, 3), got {twists!r}") from exc
-        if arr.ndim != 2 or arr.shape[1] != 3:
-            raise InputError(f"twists must have shape (N, 3) = (v_x, v_y, omega_z) per row, got shape {arr.shape}")
+        n = 3 if self.dim == 2 else 6
+        if arr.ndim != 2 or arr.shape[1] != n:
+            raise InputError(f"twists must have shape (N, {n}), one twist per row, got shape {arr.shape}")
         if arr.shape[0] != len(regions):
             raise InputError(f"certify_batch got {arr.shape[0]} twists but {len(regions)} regions")
+        if self.dim == 3:  # the 3D program is not vectorized: one call each
+            return [self(region, a) for region, a in zip(regions, arr, strict=True)]
         props = [_as_twist(a) for a in arr]
         if self.low is not None:
             props = [np.maximum(a, self.low) for a in props]

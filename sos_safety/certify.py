@@ -31,6 +31,7 @@ from .exceptions import GeometryError, InputError
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .geometry3d import Ellipsoid, EllipticCylinder, Polyhedron, Pose3D
 from .kinematics import se2_exp
+from .kinematics3d import se3_exp
 
 IDENTITY = Pose2D(0.0, 0.0, 0.0)
 IDENTITY_3D = Pose3D()
@@ -154,25 +155,44 @@ def certify_twist(
     dt: float,
     substeps: int | None = None,
 ) -> Certificate:
-    """Certify the pose reached by holding any body twist ``(v_x, v_y, omega_z)`` for ``dt``.
+    """Certify the pose reached by holding any body twist for ``dt``: planar
+    ``(v_x, v_y, omega_z)`` or, for a 3D robot, ``(omega_x, omega_y, omega_z, v_x, v_y, v_z)``.
 
     The general counterpart of :func:`certify_screw_motion` for twists outside the screw set
-    (any yaw rate, not only ``0`` or ``+-omega_max``). With ``substeps``, the whole motion is
-    certified: a rotating twist moves every point on an arc about the instantaneous centre
-    ``c`` with ``|c| = |v| / |omega_z|`` through the angle ``|omega_z| dt``, so the sub-step
-    poses must clear :func:`sweep_margin` for that centre and angle. The start pose is not
-    checked here (callers check it once per step).
+    (any rotation rate, not only ``0`` or ``omega_max``). With ``substeps``, the whole motion is
+    certified: with the twist held, a body point ``x`` moves with acceleration
+    ``omega x (omega x x + v)`` (in the body frame at the start), of norm at most
+    ``|omega| (|omega| r + |v|)`` (``r`` the robot's radius), in the plane and in space alike.
+    A face's slack ``s(t)`` then has ``|s''|`` below that bound, and when ``s >= 0`` at the start
+    of a sub-step of length ``h``, ``s >= |omega| (|omega| r + |v|) h^2 / 2`` at its end keeps it
+    nonnegative throughout (interpolation error bound; :func:`sweep_margin` is the same bound in
+    screw units). A translation needs nothing (segments in a convex region). The start pose is
+    not checked here (callers check it once per step).
     """
-    vx, vy, wz = (float(t) for t in twist)
-    if substeps is None or wz == 0.0:
-        return certify(robot, region, se2_exp((vx, vy, wz), dt))
-    # sweep_margin(robot, |v| / |wz|, |wz| dt, n), multiplied out: no division, so a tiny
-    # (even subnormal) yaw rate gives the translation's bound, not inf * 0.
+    tw = np.asarray(twist, dtype=float).reshape(-1)
+    if robot.dim == 3:
+        if tw.shape != (6,):
+            raise InputError(f"a 3D robot's twist has six entries (omega, v), got shape {tw.shape}")
+        w_norm, v_norm = float(np.linalg.norm(tw[:3])), float(np.linalg.norm(tw[3:]))
+
+        def pose_at(t: float):
+            return se3_exp(tw, t)
+    else:
+        if tw.shape != (3,):
+            raise InputError(f"a planar robot's twist has three entries (v_x, v_y, omega_z), got shape {tw.shape}")
+        w_norm, v_norm = abs(float(tw[2])), math.hypot(float(tw[0]), float(tw[1]))
+
+        def pose_at(t: float):
+            return se2_exp(tw, t)
+
+    if substeps is None or w_norm == 0.0:
+        return certify(robot, region, pose_at(dt))
+    # Multiplied out, no division: a tiny (even subnormal) rate gives the translation's bound.
     step = dt / substeps
-    need = 0.5 * (robot.radius * (wz * step) ** 2 + math.hypot(vx, vy) * abs(wz) * step * step)
+    need = 0.5 * (robot.radius * (w_norm * step) ** 2 + v_norm * w_norm * step * step)
     worst: Certificate | None = None
     for k in range(1, substeps + 1):
-        c = certify(robot, region, se2_exp((vx, vy, wz), dt * k / substeps))
+        c = certify(robot, region, pose_at(dt * k / substeps))
         if worst is None or c.margin - need < worst.margin:
             worst = Certificate(c.margin - need >= 0.0, c.margin - need, c.face, c.method, c.resolution)
     assert worst is not None

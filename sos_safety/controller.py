@@ -63,6 +63,7 @@ from .certify import (
     certify,
     certify_screw_motion,
     certify_screw_motions,
+    certify_twist,
     planar_method,
     planar_slacks,
 )
@@ -149,9 +150,12 @@ class ControllerConfig:
             program, optimality certified less often).
         margin: clearance in metres demanded from every face, on top of containment.
         certify_sweep: certify the whole motion from t to t + dt, not only the pose at t + dt
-            (the paper's check). Each robot point moves on a circular arc; the certificate adds
-            the arc bound of :func:`sos_safety.certify.sweep_margin` at ``sweep_substeps`` poses.
-            Off by default so that the default solves the paper's problem exactly.
+            (the paper's check). Each robot point moves on a circular arc (a helix in 3D); the
+            certificate adds the arc bound of :func:`sos_safety.certify.sweep_margin` at
+            ``sweep_substeps`` poses. In 3D the end pose alone carries it (``sweep_substeps``
+            must be 1): the program demands the bound at ``|v_hat| = v_limit`` from every face on
+            top of ``margin`` (also for translations, which need none: a few millimetres of
+            conservatism). Off by default so that the default solves the paper's problem exactly.
         sweep_substeps: number of poses along the step at which containment is imposed.
         rank_tol: relative eigenvalue threshold of the numerical rank (flat truncation of the
             global and of the localized moment matrices).
@@ -200,8 +204,11 @@ class ControllerConfig:
             )
         if self.motion not in MOTIONS:
             raise ConfigError(f"ControllerConfig.motion must be one of {MOTIONS}, got {self.motion!r}")
-        if n == 3 and self.certify_sweep:
-            raise ConfigError("ControllerConfig.certify_sweep is implemented for planar robots only")
+        if n == 3 and self.certify_sweep and self.sweep_substeps != 1:
+            raise ConfigError(
+                "ControllerConfig: in 3D the sweep is certified from the end pose alone (sweep_substeps=1): "
+                f"got sweep_substeps={self.sweep_substeps}"
+            )
         if self.method not in METHODS:
             raise ConfigError(f"ControllerConfig.method must be one of {METHODS}, got {self.method!r}")
         l0 = lowest_order(self.reduce_radical)
@@ -396,7 +403,11 @@ class SafeTwistController:
             return self._zero(reference, start, "stopped", t0, {"error": "solver raised"})
         if status == "stopped":
             return self._zero(reference, start, "stopped", t0, extras)
-        cert = certify(self.robot, region, screw_pose3(w, v, self.config.theta))
+        cfg = self.config
+        if cfg.certify_sweep:  # the whole helix, from the end pose's margin (certify_twist)
+            cert = certify_twist(self.robot, region, screw_to_twist3(w, v, cfg.omega_max), cfg.dt, 1)
+        else:
+            cert = certify(self.robot, region, screw_pose3(w, v, cfg.theta))
         if not cert.contained:
             logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
             extras["rejected_margin"] = cert.margin

@@ -41,7 +41,7 @@ from scipy.optimize import minimize
 
 from .branches import FEASIBILITY_SHRINK
 from .certificates import SupportEvaluator
-from .certify import sampling_resolution
+from .certify import sampling_resolution, sweep_margin
 from .geometry import Polytope, Shape
 from .geometry3d import Ellipsoid, Polyhedron, Pose3D
 from .kinematics3d import hat, screw_rotation3, screw_translation_matrix3
@@ -104,6 +104,8 @@ class SpatialSolver:
         self.robot, self.config, self.support = robot, config, support
         self.planar = config.motion == "planar"
         self.margin = config.margin + sampling_resolution(robot)
+        if config.certify_sweep:  # the end pose's margin carries the whole helix (certify_twist)
+            self.margin += sweep_margin(robot, config.v_limit, config.theta, 1)
         self._programs: dict[tuple, SpatialMomentProgram] = {}
         #: Drop faces no command can reach from the relaxation (exact; see screen_faces).
         self.screen = True

@@ -30,6 +30,7 @@ class SafetyFilterEnv(Protocol):
     * ``control_dt``: seconds each action is held for;
     * ``action_space``: a ``Box`` of shape ``(3,)``, the body twist ``(v_x, v_y, omega_z)`` in
       m/s and rad/s, applied as ``T_{t+1} = T_t exp(control_dt V)`` (exact SE(2) integration);
+      for a 3D ``robot`` a ``Box`` of shape ``(6,)``, ``V = (omega, v)`` on SE(3);
     * ``reset()`` and every ``step()`` return ``info["free_region"]``: the convex free region
       around the robot now, a :class:`sos_safety.Polytope` in the body frame, whose points are
       free of obstacles (any safety margin already applied).
@@ -58,11 +59,30 @@ def config_for_env(env: gym.Env, **overrides: Any) -> ControllerConfig:
     the whole motion over the step is certified (``certify_sweep=True``), ``Q_p = diag(5, 2)``
     as in the paper and ``Q_R = I`` (the paper's 0.1 I lets the rectangle reach narrow gaps
     nose-first and wedge; see :func:`agents.tracker_config`). Any field can be overridden.
+
+    A 3D env (a 3D ``robot``, actions ``(omega, v)`` in R^6): ``omega_max`` and ``v_max`` are the
+    smallest bounds of the angular and linear components (the program's rotations have
+    ``|omega| = omega_max``, so every component stays in its box), ``Q_p = diag(5, 2, 2)``,
+    ``Q_R = I_9``, the whole helix certified (``certify_sweep=True``, from the end pose).
     """
     u = env.unwrapped
     _check_protocol(u)
     high = np.asarray(u.action_space.high, dtype=float)
     horizon = float(getattr(u, "command_horizon", u.control_dt))
+    if u.robot.dim == 3:
+        if horizon > u.control_dt * (1 + 1e-9):
+            raise ConfigError("a 3D env's command_horizon must be its control_dt (the 3D sweep has one sub-step)")
+        settings3: dict[str, Any] = {
+            "dt": float(u.control_dt),
+            "omega_max": float(high[:3].min()),
+            "v_max": float(high[3:].min()),
+            "Q_p": np.diag([5.0, 2.0, 2.0]),
+            "Q_R": np.eye(9),
+            "certify_sweep": True,
+            "margin": float(getattr(u, "command_margin", 0.0)),
+        }
+        settings3.update(overrides)
+        return ControllerConfig(**settings3)
     settings: dict[str, Any] = {
         "dt": max(horizon, float(u.control_dt)),
         # Sub-steps every ~0.06 s keep the sweep's arc bound small over a long horizon.
@@ -97,6 +117,13 @@ def execution_model_for_env(env: gym.Env) -> ExecutionModel:
     radius = float(u.robot.radius)  # bounds |x| over the shape
     if faults is None:
         return ExecutionModel(body_radius=radius)
+    if u.robot.dim == 3:
+        if faults.command_latency or faults.twist_error:
+            raise ConfigError(
+                "command_latency and twist_error are modelled for planar robots only "
+                "(sos_safety.execution bounds SE(2) motion); a 3D env must not declare them"
+            )
+        return ExecutionModel(body_radius=radius)
     return ExecutionModel(
         command_latency=float(faults.command_latency), twist_error=float(faults.twist_error), body_radius=radius
     )
@@ -112,8 +139,13 @@ def _check_protocol(u: object) -> None:
     space = u.action_space
     if not isinstance(space, spaces.Box):
         raise ConfigError(f"SafetyFilter needs a Box action space (a body twist), got {type(space).__name__}")
-    if space.shape != (3,):
+    robot = u.robot
+    if not isinstance(robot, Shape):
+        raise ConfigError(f"env.unwrapped.robot must be a sos_safety shape, got {type(robot).__name__}")
+    if robot.dim == 2 and space.shape != (3,):
         raise ConfigError(f"SafetyFilter needs a Box(3) action space (v_x, v_y, omega_z), got shape {space.shape}")
+    if robot.dim == 3 and space.shape != (6,):
+        raise ConfigError(f"a 3D robot needs a Box(6) action space (omega, v), got shape {space.shape}")
     if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
         raise ConfigError("SafetyFilter needs finite action bounds")
     if not np.allclose(space.low, -space.high) or np.any(space.high <= 0):
@@ -290,7 +322,10 @@ def _check_config(config: ControllerConfig, u, high: np.ndarray) -> None:
             f"config.dt = {config.dt} s differs from the env's control_dt = {u.control_dt} s and only the end "
             "pose is certified (certify_sweep=False): the pose reached after control_dt would not be"
         )
-    if config.v_max > min(high[0], high[1]) * (1 + 1e-9) or config.omega_max > high[2] * (1 + 1e-9):
+    if config.dim != u.robot.dim:
+        raise ConfigError(f"config is {config.dim}D but the env's robot is {u.robot.dim}D")
+    v_high, w_high = (min(high[0], high[1]), high[2]) if config.dim == 2 else (high[3:].min(), high[:3].min())
+    if config.v_max > v_high * (1 + 1e-9) or config.omega_max > w_high * (1 + 1e-9):
         raise ConfigError(
             f"config limits (v_max={config.v_max}, omega_max={config.omega_max}) exceed the action bounds {high}: "
             "the env would clip certified commands"

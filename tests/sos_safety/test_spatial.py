@@ -280,7 +280,7 @@ def test_general_semialgebraic_robot():
         (lambda: SafeTwistController(Polygon.rectangle(), CONFIG_3D), ConfigError, "robot is 2D"),
         (lambda: ControllerConfig(Q_p=np.eye(3)), ConfigError, r"Q_R must have shape \(9, 9\)"),
         (lambda: ControllerConfig(Q_p=np.eye(4), Q_R=np.eye(16)), ConfigError, "Q_p must have shape"),
-        (lambda: ControllerConfig.spatial(certify_sweep=True), ConfigError, "planar robots only"),
+        (lambda: ControllerConfig.spatial(certify_sweep=True, sweep_substeps=2), ConfigError, "sweep_substeps=1"),
         (lambda: ControllerConfig.spatial(motion="flying"), ConfigError, "motion"),
         (lambda: SafeTwistController(Box(), ControllerConfig.spatial(method="branch")), ConfigError, "finite"),
     ],
@@ -303,10 +303,3 @@ def test_mixed_dimensions_at_solve_time():
     planar = SafeTwistController(Polygon.rectangle())
     with pytest.raises(InputError, match="region is 3D"):
         planar.solve(Pose2D(0, 0, 0), region3)
-
-
-def test_action_certifier_is_planar_only():
-    from sos_safety import ActionCertifier
-
-    with pytest.raises(ConfigError, match="planar"):
-        ActionCertifier(Box(), CONFIG_3D)
