@@ -11,11 +11,12 @@ to 3D with an axis-aligned box as the body's outer set, for which every step bel
 2. The seed ``S = F (+) [0, t*] d``: ``F`` swept along the unit vector ``d`` towards the target
    (the local reference position). ``dist(p, S) = min_{s in [0, t]} dist(p - s d, F)``, and
    ``f_p(s) = dist(p - s d, F)^2 = sum_i max(lo_i - x_i, 0, x_i - hi_i)^2`` with ``x = p - s d``
-   is a convex, piecewise quadratic function of ``s`` with at most six breakpoints (where
-   ``x_i`` crosses ``lo_i`` or ``hi_i``). Its minimum over ``[0, t]`` is at ``0``, ``t``, a
-   breakpoint, or the stationary point of one quadratic piece: :func:`swept_box_nearest`
-   evaluates all of them (vectorized over the points), so the distance and the nearest point
-   ``q`` are exact. ``t*`` is the largest sweep (at most ``min(|target|, seed_length)``) that
+   is a convex, continuously differentiable, piecewise quadratic function of ``s`` with at most
+   six breakpoints (where ``x_i`` crosses ``lo_i`` or ``hi_i``). Its derivative is nondecreasing
+   and linear between breakpoints, so its zero lies between the last breakpoint (or ``0``) where
+   it is ``<= 0`` and the first (or ``t``) where it is ``> 0``, by linear interpolation:
+   :func:`swept_box_nearest`, vectorized over the points; the distance and the nearest point
+   ``q`` are exact (to rounding). ``t*`` is the largest sweep (at most ``min(|target|, seed_length)``) that
    keeps every point ``p`` at least ``r_p = min(m_p, dist(p, F))`` from ``S`` (a point already
    closer than its allowance to the body is never approached further), less ``seed_backoff``;
    the first ``s`` with ``f_p(s) < r_p^2`` is the root of one quadratic piece
@@ -31,20 +32,26 @@ to 3D with an axis-aligned box as the body's outer set, for which every step bel
 4. Six axis-aligned faces ``box_margin`` beyond ``S`` (less where the box's corners would leave
    the lidar range, measured from the body origin) bound the region where the scan says
    nothing.
-5. The allowance never cuts the seed: a point closer to ``S`` than ``m_p`` (only points within
-   ``m_p`` of the body can be, by step 2) has it capped at ``min(m_p, c)`` with ``c`` the
-   body's clearance (the distance from ``F`` to the nearest point, a lower bound of the true
-   clearance for shapes other than a box), less ``_CONTAIN_PAD``. So the body keeps a region it
-   may stay in or leave, and inside it its clearance to the scan cannot drop below
-   ``min(margin, c)``; points farther away keep their full allowance.
+5. The allowance never cuts the body. A ball that would reach into ``S``
+   (``|p - q| < m_p + _CONTAIN_PAD``; by step 2 only points about that close to ``F`` are) is
+   *near*: its face comes from the body where its nearest point is known (an
+   :class:`~sos_safety.Ellipsoid`, :func:`ellipsoid_normals`; its outer box pokes out of it by
+   up to 0.12 m for semi-axes 0.25, 0.25, 0.075 m, where a point between the two could not be
+   separated from ``S``), else from ``S`` as above (a box is its own ``F``), and its allowance
+   is capped at ``min(m_p, min(c, rho_p) - _CONTAIN_PAD)``: ``rho_p`` the distance from the
+   body (or ``S``) to ``p`` and ``c`` the smallest ``rho`` of the near points, the body's
+   clearance (for shapes other than a box or an ellipsoid, their outer box's: lower). So the
+   body keeps a region it may stay in or leave, and inside it its clearance to every scan point
+   cannot drop below ``min(m_p, c)``; every other point keeps its full allowance.
 
-Guarantees of a region built this way, in exact arithmetic: ``S`` (hence the body) lies inside
-with ``_CONTAIN_PAD`` to spare; every point's ball of radius ``m'_p`` (``m_p``, or the cap above)
-lies beyond one face, so no point is strictly inside; the region lies in the box of step 4.
-Points inside ``F`` (or within ``1e-9`` of ``S``) cannot be separated from ``S`` and give no
-face: for a box body that is an overlap; for other shapes a point in ``F`` but outside the body
-may still be excluded by other faces. The result is checked either way: no point strictly
-inside (``A p < b``) and :func:`sos_safety.certify` of the body; ``status`` says what happened
+Guarantees of a region built this way, in exact arithmetic: the body lies inside with
+``_CONTAIN_PAD`` to spare, and so does ``S`` unless an ellipsoid's faces near it came from the
+ellipsoid; every point's ball of radius ``min(m_p, c - _CONTAIN_PAD)`` lies beyond one face (the
+full ``m_p`` for the points that are not near), so no point is strictly inside; the region lies
+in the box of step 4. A point in (or within ``1e-9`` of) the body, or for other shapes in their
+outer box, gives no face: the body overlaps it, or for those shapes it may or may not be cut
+off by other faces. The result is checked either way: no point strictly inside (``A p < b``)
+and :func:`sos_safety.certify` of the body; ``status`` says what happened
 (:class:`FreeRegion3D`).
 """
 
@@ -57,7 +64,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sos_safety import ConfigError, GeometryError, InputError, Polytope, Pose3D, Shape3D, certify
+from sos_safety import ConfigError, Ellipsoid, GeometryError, InputError, Polytope, Pose3D, Shape3D, certify
 from sos_safety.certificates import support_evaluator
 from sos_safety.certify import sampling_resolution
 
@@ -99,8 +106,9 @@ class FreeRegion3D:
         footprint_margin: distance from the body to the nearest face (``certify`` margin).
         time: extraction wall time, seconds.
         seed_direction: the unit sweep direction ``d`` (body frame).
-        clearance: ``c``, the distance from the outer box ``F`` to the nearest point outside it
-            (``inf`` when there is none); allowances near the body are capped at it.
+        clearance: ``c``, the body's distance to the nearest point among those whose allowance
+            ball reaches into the seed (``inf`` when there is none; for shapes other than a box
+            or an ellipsoid, their outer box's distance); those allowances are capped at it.
     """
 
     region: Polytope
@@ -257,6 +265,44 @@ def sweep_block(
     return float(np.minimum(np.maximum(root, sl), sr).min())
 
 
+def ellipsoid_normals(points: np.ndarray, semi_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Separating planes between an axis-aligned ellipsoid and points outside it.
+
+    For ``p`` outside ``{x : sum_i x_i^2 / a_i^2 <= 1}`` the nearest point is
+    ``q_i = a_i^2 p_i / (a_i^2 + lambda)`` with ``lambda > 0`` the root of
+    ``sum_i a_i^2 p_i^2 / (a_i^2 + lambda)^2 = 1``, a convex decreasing function of ``lambda``:
+    Newton's method from ``lambda = 0`` increases to it monotonically. The normal at ``q`` is
+    ``n ~ p / (a^2 + lambda)``.
+
+    Args:
+        points: ``(N, 3)`` points.
+        semi_axes: ``(3,)`` semi-axes ``a``.
+
+    Returns:
+        ``(n, rho)``: unit normals ``(N, 3)`` and ``rho = n . p - h(n)`` ``(N,)`` with ``h`` the
+        ellipsoid's support function, the distance from the ellipsoid to ``p`` (the plane
+        ``n . x = n . p - r`` separates the ellipsoid from the ball of radius ``r`` around ``p``
+        whenever ``r <= rho``, whatever the accuracy of ``lambda``). ``rho <= 0`` for a point inside.
+    """
+    P = np.asarray(points, dtype=float).reshape(-1, 3)
+    a2 = np.asarray(semi_axes, dtype=float) ** 2
+    lam = np.zeros(len(P))
+    outside = (P * P / a2).sum(axis=1) > 1.0
+    for _ in range(200):
+        w = P / (a2 + lam[:, None])
+        g = (a2 * w * w).sum(axis=1) - 1.0
+        slope = 2.0 * (a2 * w * w / (a2 + lam[:, None])).sum(axis=1)  # -g'
+        step = np.divide(g, slope, out=np.zeros_like(g), where=outside & (slope > 0))
+        lam = lam + np.maximum(step, 0.0)
+        if not np.any(step > 1e-15 * (a2.max() + lam)):
+            break
+    w = P / (a2 + lam[:, None])
+    norm = np.linalg.norm(w, axis=1)
+    n = np.divide(w, norm[:, None], out=np.tile([1.0, 0.0, 0.0], (len(P), 1)), where=norm[:, None] > 0)
+    rho = np.einsum("ij,ij->i", n, P) - np.sqrt((a2 * n * n).sum(axis=1))
+    return n, rho
+
+
 def seed_vertices(lo: np.ndarray, hi: np.ndarray, d: np.ndarray, t: float) -> np.ndarray:
     """The 16 points whose convex hull is the seed ``[lo, hi] (+) [0, t] d``."""
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
@@ -366,6 +412,9 @@ class FreeRegionExtractor3D:
                 f"the seed (outer box reach {far:.3g} m + seed_length {self.seed_length:.3g} m) must stay "
                 f"inside lidar_range {self.lidar_range:.3g} m"
             )
+        # Near the body, an ellipsoid's faces come from the ellipsoid itself (its outer box pokes
+        # out of it by up to 0.12 m on a 0.5 x 0.5 x 0.15 m body); other shapes use the seed's.
+        self._semi_axes = np.asarray(robot.semi_axes, dtype=float) if isinstance(robot, Ellipsoid) else None
         # Faces keep this far from the seed (certify() checks general shapes on boundary samples).
         self._pad = sampling_resolution(robot) + _CONTAIN_PAD
         # The documented stop: F shrunk by one half about its centre, inside the body's box.
@@ -402,7 +451,13 @@ class FreeRegionExtractor3D:
             reach_hi = hi + np.maximum(0.0, limit * d)
             near = np.all((P + m_all[:, None] > reach_lo) & (P - m_all[:, None] < reach_hi), axis=1)
             if near.any():
-                t_hit = sweep_block(P[near], m_all[near], lo, hi, d, limit)
+                Pn = P[near]
+                t_hit = sweep_block(Pn, m_all[near], lo, hi, d, limit)
+                if self._semi_axes is not None:  # nor towards a point between the ellipsoid and F
+                    in_F = Pn[box_distance_sq(Pn, lo, hi) == 0.0]
+                    n_e, rho_e = ellipsoid_normals(in_F, self._semi_axes)
+                    if np.any((rho_e > _TOUCH) & (n_e @ d > 0.0)):
+                        t_hit = 0.0
                 if t_hit <= limit:
                     t = min(max(t_hit - self.seed_backoff, 0.0), limit)
 
@@ -424,20 +479,24 @@ class FreeRegionExtractor3D:
         clearance = math.inf
         if len(P):
             D, E, _ = swept_box_nearest(P, lo, hi, d, t)
-            dF2 = box_distance_sq(P, lo, hi)
-            outside_F = dF2 > _TOUCH * _TOUCH
-            if outside_F.any():
-                clearance = float(np.sqrt(dF2[outside_F].min()))
-            face = D > _TOUCH  # points in (or on) the seed give no normal: left to the check
-            P, m, D, E = P[face], m[face], D[face], E[face]
+            # A ball that would reach into S is near: its face comes from the body (an
+            # ellipsoid's own nearest point), else from S; rho is how far the face could move
+            # towards the point before it reaches the body (or S).
+            near = D < m + self._pad
+            N = np.divide(E, D[:, None], out=np.zeros_like(E), where=D[:, None] > 0.0)
+            rho = D.copy()
+            if self._semi_axes is not None and near.any():
+                N[near], rho[near] = ellipsoid_normals(P[near], self._semi_axes)
+            face = rho > _TOUCH  # points in (or on) the body or seed give no face: left to the check
+            if np.any(near & face):
+                clearance = float(rho[near & face].min())
+            P, m, rho, N, near = P[face], m[face], rho[face], N[face], near[face]
         if len(P):
-            # 5. The cap: a ball that would reach into S shrinks to min(m, c, D) less the pad.
-            full = D >= m + self._pad
-            m = np.where(full, m, np.maximum(np.minimum(np.minimum(m, clearance), D) - self._pad, 0.0))
-            N = E / D[:, None]
+            # 5. The cap: a near ball shrinks to min(m, min(c, rho) - pad) (c = the clearance).
+            m = np.where(near, np.maximum(np.minimum(m, np.minimum(clearance, rho) - self._pad), 0.0), m)
             off = np.einsum("ij,ij->i", N, P) - m
             # 3. Faces, closest ball first; drop every ball that lies beyond the new face.
-            remaining = np.argsort(D - m, kind="stable")
+            remaining = np.argsort(rho - m, kind="stable")
             chosen = []
             while remaining.size:
                 i = int(remaining[0])

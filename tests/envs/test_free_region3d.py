@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.optimize import brentq
 
 from envs.free_region3d import (
     _CONTAIN_PAD,
     FreeRegionExtractor3D,
+    ellipsoid_normals,
     extract_free_region_3d,
     sweep_block,
     swept_box_nearest,
@@ -21,6 +23,7 @@ from sos_safety import (
     Box,
     ConfigError,
     Ellipsoid,
+    EllipticCylinder,
     GeometryError,
     InputError,
     Polygon,
@@ -145,6 +148,36 @@ def test_sweep_block_is_the_first_approach(seed, direction, limit):
         assert np.any(D < r)
 
 
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), eps=st.sampled_from([1e-9, 1e-4, 0.05]))
+def test_ellipsoid_normals_are_the_projection(seed, eps):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0.02, 1.0, 3)
+    u = rng.normal(size=(30, 3))
+    surface = u / np.linalg.norm(u / a, axis=1)[:, None]  # sum x^2 / a^2 = 1
+    P = np.vstack([rng.uniform(-3, 3, (30, 3)), surface * (1 + eps), surface * (1 - eps)])
+    n, rho = ellipsoid_normals(P, a)
+    outside = np.sum((P / a) ** 2, axis=1) > 1
+    assert np.all(rho[~outside] <= 0)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-12)
+    # For p outside: q = p - rho n is on the surface, and n is the outward normal there, so q
+    # is the nearest point (convexity) and rho the distance.
+    Q = P[outside] - rho[outside, None] * n[outside]
+    assert np.all(rho[outside] > 0)
+    np.testing.assert_allclose(np.sum((Q / a) ** 2, axis=1), 1.0, atol=1e-9)
+    grad = Q / a**2
+    grad /= np.linalg.norm(grad, axis=1)[:, None]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", grad, n[outside]), 1.0, atol=1e-12)
+
+
+def test_seed_does_not_sweep_towards_a_point_beside_the_ellipsoid():
+    p = np.array([[0.2, 0.2, 0.06]])  # in the outer box, outside the ellipsoid
+    towards = extract_free_region_3d(p, ELLIPSOID, np.array([1.0, 1.0, 0.0]))
+    away = extract_free_region_3d(p, ELLIPSOID, np.array([-1.0, 0.0, 0.0]))
+    assert towards.status == away.status == "ok"
+    assert towards.seed_length == 0.0 and away.seed_length == 1.0
+
+
 def test_sweep_stops_before_a_wall_ahead():
     wall = _grid(np.linspace(-1, 1, 81), np.linspace(-1, 1, 81), 1.0, axis=0)  # x = 1
     result = extract_free_region_3d(wall, BOX, np.array([3.0, 0.0, 0.0]), margin=0.05, seed_backoff=0.05)
@@ -218,6 +251,32 @@ def _spacing(rng: np.random.Generator, P: np.ndarray, mode: str) -> np.ndarray |
     return np.linalg.norm(P, axis=1) * rng.uniform(0.005, 0.035)  # range times the beam angle
 
 
+def _ellipsoid_distance(P: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Distance from points to the ellipsoid, one scalar root at a time (brentq on the Lagrange
+    condition sum a_i^2 p_i^2 / (a_i^2 + lam)^2 = 1 for the nearest point a_i^2 p_i / (a_i^2 + lam));
+    0 inside."""
+    out = np.zeros(len(P))
+    a2 = a * a
+    for k, p in enumerate(P):
+        if np.sum(p * p / a2) <= 1.0:
+            continue
+        lam = brentq(
+            lambda x, p=p: np.sum(a2 * p * p / (a2 + x) ** 2) - 1.0, 0.0, a.max() * np.linalg.norm(p) + 1e-9, xtol=1e-15
+        )
+        out[k] = np.linalg.norm(p - a2 * p / (a2 + lam))
+    return out
+
+
+def _body_distance(robot, P: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Exact distance from the body; the ellipsoid's only where its outer box's (a lower bound)
+    is below 1 m, which covers every allowance here."""
+    dist = _box_dist(P, lo, hi)
+    if isinstance(robot, Ellipsoid):
+        close = dist < 1.0
+        dist[close] = _ellipsoid_distance(P[close], np.asarray(robot.semi_axes))
+    return dist
+
+
 def _check_ok_region(result, robot, P, m, lo, hi, target, *, seed_length=1.5, box_margin=1.0, lidar_range=8.0):
     """Every guarantee of an "ok" region, from independent geometry."""
     region = result.region
@@ -230,35 +289,38 @@ def _check_ok_region(result, robot, P, m, lo, hi, target, *, seed_length=1.5, bo
     # The body is certified inside; the reported margin is certify's.
     cert = certify(robot, region)
     assert cert.contained and result.footprint_margin == pytest.approx(cert.margin, abs=1e-12)
-    # The seed: at most min(|target|, seed_length) along d, inside the region.
+    # The seed: at most min(|target|, seed_length) along d, inside the region's box.
     dist = np.linalg.norm(target)
     d = target / dist if dist > 1e-9 else np.array([1.0, 0.0, 0.0])
     np.testing.assert_allclose(result.seed_direction, d, atol=1e-15)
     t = result.seed_length
     assert 0.0 <= t <= min(dist, seed_length) + 1e-15
     S = _seed_corners(lo, hi, d, t)
-    assert np.all(S @ region.A.T <= region.b + TOL)
     assert np.all(V.min(axis=0) >= S.min(axis=0) - box_margin - TOL)
     assert np.all(V.max(axis=0) <= S.max(axis=0) + box_margin + TOL)
     if len(P) == 0:
+        assert np.all(S @ region.A.T <= region.b + TOL)
         return
     dF = _box_dist(P, lo, hi)
     D, _, _ = swept_box_nearest(P, lo, hi, d, t)
     # The sweep keeps every point at least min(m, its distance from F) away.
     assert np.all(D >= np.minimum(m, dF) - 1e-12)
-    outside = dF > 1e-9
-    c = dF[outside].min() if outside.any() else math.inf
-    if c < box_margin:
-        assert result.clearance == pytest.approx(c, rel=1e-12)
+    # The seed is inside, except where an ellipsoid's faces near it come from the ellipsoid.
+    if isinstance(robot, Box) or np.all(D >= m + _CONTAIN_PAD):
+        assert np.all(S @ region.A.T <= region.b + TOL)
+    body = _body_distance(robot, P, lo, hi)
+    c = body.min()
+    # (The clearance of the nearest point that is within its allowance of the seed.)
+    if c < m.min():
+        assert result.clearance == pytest.approx(c, abs=1e-11)
+    else:
+        assert result.clearance >= c - 1e-11
     slack = _slack(region, P)
     # Every point's ball of radius min(m, c) (less the pad) lies beyond a face ...
-    assert np.all(slack >= np.minimum(m, c) - _CONTAIN_PAD - TOL)
-    # ... and the full allowance m wherever that ball stays off the seed.
-    full = D >= m + _CONTAIN_PAD
+    assert np.all(slack >= np.minimum(m, c - _CONTAIN_PAD) - TOL)
+    # ... and the full allowance m wherever that ball stays off the seed, or off the body.
+    full = (D >= m + _CONTAIN_PAD) | (c >= m.max() + _CONTAIN_PAD)
     assert np.all(slack[full] >= m[full] - TOL)
-    # With nothing near the body, no allowance is capped.
-    if c >= m.max() + _CONTAIN_PAD:
-        assert np.all(slack >= m - TOL)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -285,21 +347,29 @@ def test_random_clouds_give_valid_regions(seed, name, kinds, gap, mode):
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1), gap=st.sampled_from([1e-3, 0.02]))
-def test_points_in_the_ellipsoids_outer_box_never_give_a_bad_region(seed, gap):
-    """Points between the ellipsoid and its outer box cannot all be separated: whatever the
-    status, an "ok" region has every guarantee and any other is not used as one."""
+def test_points_between_the_ellipsoid_and_its_outer_box_are_separated(seed, gap):
+    """Points in the outer box's corners, outside the ellipsoid: their faces come from the
+    ellipsoid itself, so the region is still extracted, with every guarantee."""
     rng = np.random.default_rng(seed)
     a = np.asarray(ELLIPSOID.semi_axes)
     P = np.vstack([rng.uniform(-a - 0.1, a + 0.1, (300, 3)), _cloud(rng, ("uniform",), a)])
     P = P[np.sum((P / a) ** 2, axis=1) >= (1 + gap) ** 2]  # outside the ellipsoid (scaled)
+    assert np.any(np.all(np.abs(P) < a, axis=1))  # some inside the outer box
     target = rng.normal(size=3)
     result = extract_free_region_3d(P, ELLIPSOID, target, point_spacing=0.02)
-    if result.status == "ok":
-        m = np.full(len(P), 0.05 + 0.01)
-        _check_ok_region(result, ELLIPSOID, P, m, -a, a, target)
-    else:
-        assert result.status == "invalid"  # no last region was given
-        assert not certify(ELLIPSOID, result.region).contained
+    _check_ok_region(result, ELLIPSOID, P, np.full(len(P), 0.05 + 0.01), -a, a, target)
+
+
+def test_trunk_in_the_outer_box_corner_of_a_level_ellipsoid():
+    """A trunk 0.03 m from the ellipsoid's equator at 45 deg, inside the outer box's corner."""
+    u = np.array([1.0, 1.0, 0.0]) / math.sqrt(2)
+    centre, r = (0.25 + 0.03 + 0.1) * u, 0.1
+    ang, zs = np.meshgrid(np.pi + np.pi / 4 + np.linspace(-1, 1, 41), np.linspace(-1, 1, 41))  # faces the body
+    P = np.stack([centre[0] + r * np.cos(ang.ravel()), centre[1] + r * np.sin(ang.ravel()), zs.ravel()], 1)
+    assert np.any(np.all(np.abs(P) < OUTER["ellipsoid"], axis=1))
+    result = extract_free_region_3d(P, ELLIPSOID, np.array([2.0, 0.0, 0.0]), point_spacing=0.02)
+    _check_ok_region(result, ELLIPSOID, P, np.full(len(P), 0.06), -OUTER["ellipsoid"], OUTER["ellipsoid"], [2.0, 0, 0])
+    assert result.clearance == pytest.approx(0.03, abs=1e-9)  # the sample at z = 0 facing the body
 
 
 def _lidar(rng: np.random.Generator, R: np.ndarray, ground: float, ceiling: float) -> tuple[np.ndarray, np.ndarray]:
@@ -370,6 +440,21 @@ def test_ground_plane_gives_one_face_at_the_margin():
     assert result.region.vertices[:, 2].min() == pytest.approx(-0.4 + 0.1, abs=1e-12)
 
 
+def test_allowance_near_the_body_is_capped_at_the_clearance():
+    """p1 is 0.02 m beside the body, p2 0.02 m beyond its front-side edge (0.028 m away), both
+    inside the 0.05 m margin: both allowances are capped at the clearance 0.02, so p1's face
+    y <= 0.25 (+ pad) leaves p2's ball beyond it; the robot may still move forward or away."""
+    P = np.array([[0.0, 0.27, 0.0], [0.27, 0.27, 0.0]])
+    result = extract_free_region_3d(P, BOX, np.array([3.0, 0.0, 0.0]), margin=0.05)
+    assert result.status == "ok"
+    assert result.seed_length == 0.0  # the sweep would approach p2, already inside its margin
+    assert result.clearance == pytest.approx(0.02, abs=1e-12)
+    assert result.region.n_faces == 7
+    V = result.region.vertices
+    assert V[:, 1].max() == pytest.approx(0.25 + _CONTAIN_PAD, abs=1e-12)
+    assert V[:, 0].max() == pytest.approx(0.25 + 1.0, abs=1e-12)
+
+
 # ----------------------------------------------------------------------------------------------
 # (c) a narrow slot
 # ----------------------------------------------------------------------------------------------
@@ -391,16 +476,18 @@ def test_rolled_body_fits_the_slot(name, roll):
     result = extract_free_region_3d(P, robot, target, point_spacing=0.05, **kw)
     m = np.full(len(P), 0.03 + 0.025)
     _check_ok_region(result, robot, P, m, -half, half, target, box_margin=0.5)
-    # The region lies inside the slot (convex: its vertices do), and the outer box's clearance
-    # to the walls, 0.15 - (0.25 |cos| + 0.075 |sin|), is what capped the allowances.
+    # The region lies inside the slot (convex: its vertices do).
     y_world = result.region.vertices @ R.T[:, 1]
     assert np.abs(y_world).max() < 0.15
-    # (The walls are sampled every 0.05 m: the nearest sample is within 0.05 / sqrt(2) along them.)
-    clearance = 0.15 - (0.25 * abs(math.cos(roll)) + 0.075 * abs(math.sin(roll)))
-    assert clearance - 1e-12 <= result.clearance <= math.hypot(clearance, 0.05 / math.sqrt(2))
-    if roll < math.pi / 2:
-        assert result.clearance < 0.055  # closer than the allowance: capped, yet the region fits
-    else:
+    # The body's clearance to the walls (the box's half-width across the slot, or the ellipse's),
+    # measured on wall samples every 0.05 m: the nearest is within 0.05 / sqrt(2) along the wall.
+    cos, sin = abs(math.cos(roll)), abs(math.sin(roll))
+    reach = 0.25 * cos + 0.075 * sin if name == "box" else math.hypot(0.25 * cos, 0.075 * sin)
+    clearance = 0.15 - reach
+    if clearance < 0.055:  # closer than the allowance: capped at it, and the region still fits
+        assert clearance - 1e-12 <= result.clearance <= math.hypot(clearance, 0.05 / math.sqrt(2))
+    else:  # every wall point keeps its full allowance
+        assert result.clearance >= clearance - 1e-12
         assert np.abs(y_world).max() <= 0.15 - math.sqrt(0.055**2 - 0.05**2 / 2) + 1e-9
 
 
@@ -421,34 +508,38 @@ def test_level_body_does_not_fit_the_slot(name):
 # ----------------------------------------------------------------------------------------------
 # (d) fallback and the invalid status
 # ----------------------------------------------------------------------------------------------
+#: Faces near it come from its outer box: points in the box's corners cannot be separated.
+CYLINDER = EllipticCylinder((0.25, 0.25), 0.15)
+
+
 def _corner_point() -> np.ndarray:
-    """Inside the ellipsoid's outer box, outside the ellipsoid."""
+    """Inside the elliptic cylinder's outer box (that of BOX), outside the cylinder."""
     p = np.array([0.2, 0.2, 0.06])
-    assert np.all(np.abs(p) < OUTER["ellipsoid"]) and np.sum((p / np.asarray(ELLIPSOID.semi_axes)) ** 2) > 1
+    assert np.all(np.abs(p) < OUTER["box"]) and np.sum((p[:2] / 0.25) ** 2) > 1
     return p
 
 
 def test_last_valid_region_is_used_when_it_is_still_valid():
     p = _corner_point()
     # This scan's region cannot exclude p (it lies in F): with no fallback, invalid.
-    alone = extract_free_region_3d(p[None], ELLIPSOID, np.array([1.0, 0.0, 0.0]))
-    assert alone.status == "invalid" and not certify(ELLIPSOID, alone.region).contained
+    alone = extract_free_region_3d(p[None], CYLINDER, np.array([1.0, 0.0, 0.0]))
+    assert alone.status == "invalid" and not certify(CYLINDER, alone.region).contained
     # A region cut by a plane between the ellipsoid and p.
     n = np.ones(3) / math.sqrt(3)
-    h = float(ELLIPSOID.support(n))
+    h = float(CYLINDER.support(n))
     assert n @ p > h + 0.01
     last = Polytope(np.vstack([np.eye(3), -np.eye(3), n]), np.append(np.ones(6), h + 0.005))
-    result = extract_free_region_3d(p[None], ELLIPSOID, np.array([1.0, 0.0, 0.0]), last_valid=last)
+    result = extract_free_region_3d(p[None], CYLINDER, np.array([1.0, 0.0, 0.0]), last_valid=last)
     assert result.status == "last_valid" and result.region is last
     assert result.footprint_margin == pytest.approx(0.005, abs=1e-12)
     # A last region that contains p, or that does not contain the body: invalid.
     for bad in (Polytope(last.A[:6], last.b[:6]), Polytope(last.A[:6], np.full(6, 0.1))):
-        assert extract_free_region_3d(p[None], ELLIPSOID, np.ones(3), last_valid=bad).status == "invalid"
+        assert extract_free_region_3d(p[None], CYLINDER, np.ones(3), last_valid=bad).status == "invalid"
 
 
 def test_extractor_moves_the_last_region_into_the_current_frame():
     rng = np.random.default_rng(3)
-    extractor = FreeRegionExtractor3D(ELLIPSOID)
+    extractor = FreeRegionExtractor3D(CYLINDER)
     first_pose = Pose3D(rng.uniform(-5, 5, 3), _rotation(rng))
     step = Pose3D((0.06, 0.06, 0.02), _roll(0.02))
     second_pose = first_pose.compose(step)
@@ -461,7 +552,7 @@ def test_extractor_moves_the_last_region_into_the_current_frame():
     P2 = second_pose.inverse().transform(world)
     second = extractor.extract(P2, np.array([1.0, 0.0, 0.0]), second_pose, 0.02)
     assert second.status == "last_valid"
-    assert certify(ELLIPSOID, second.region).contained
+    assert certify(CYLINDER, second.region).contained
     # The same set in the world: membership agrees on random world points.
     Y = rng.uniform(-2, 2, (4000, 3)) + first_pose.position
     inside_first = [first.region.contains(first_pose.inverse().transform(Y), tol=tol) for tol in (-1e-9, 1e-9)]
