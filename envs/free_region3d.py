@@ -360,6 +360,20 @@ def _setting(name: str, value: object, positive: bool) -> float:
     return float(value)
 
 
+def _any_strictly_inside(region: Polytope, points: np.ndarray) -> bool:
+    """Whether some point has ``A p < b`` on every face: one face at a time on the points still
+    inside the faces before it (the first faces, the bounding box, leave few), in elementwise
+    arithmetic (a multithreaded BLAS product of a few thousand points by a few dozen faces can
+    take milliseconds on a busy machine)."""
+    X, Y, Z = points[:, 0], points[:, 1], points[:, 2]
+    for (a0, a1, a2), bk in zip(region.A.tolist(), region.b.tolist(), strict=True):
+        if X.size == 0:
+            return False
+        keep = X * a0 + Y * a1 + Z * a2 < bk
+        X, Y, Z = X[keep], Y[keep], Z[keep]
+    return X.size > 0
+
+
 # ----------------------------------------------------------------------------------------------
 # Extraction
 # ----------------------------------------------------------------------------------------------
@@ -514,7 +528,7 @@ class FreeRegionExtractor3D:
         cert = certify(self.robot, region)
         if not cert.contained:
             return False, cert.margin
-        if len(P) and bool(np.any(np.all(P @ region.A.T < region.b, axis=1))):
+        if _any_strictly_inside(region, P):
             return False, cert.margin
         return True, cert.margin
 
