@@ -131,8 +131,9 @@ def roll_rotation(angle: float) -> np.ndarray:
 
 
 def default_modes() -> tuple[np.ndarray, np.ndarray]:
-    """Level (``I``) and rolled (``Rx(+90 deg)``): the orientations :class:`RouteMap3D` uses by default."""
-    return np.eye(3), roll_rotation(math.pi / 2.0)
+    """Level (``I``) and rolled (``Rx(+90 deg)``, exact: no 6e-17 from the cosine): the
+    orientations :class:`RouteMap3D` uses by default."""
+    return np.eye(3), np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -389,6 +390,18 @@ def _move_free(edge, m, c0, c1, c2, d0, d1, d2, a):  # pragma: no cover - compil
                 if not edge[a, m, x, y, z]:
                     return False
     return True
+
+
+@_njit
+def _moves_free(edge, m, d0, d1, d2, a):  # pragma: no cover - compiled
+    """``(nx, ny, nz)``: the move ``d`` from each cell is inside the grid and free in mode ``m``."""
+    nx, ny, nz = edge.shape[2], edge.shape[3], edge.shape[4]
+    out = np.zeros((nx, ny, nz), dtype=np.bool_)
+    for i in range(max(0, -d0), min(nx, nx - d0)):
+        for j in range(max(0, -d1), min(ny, ny - d1)):
+            for k in range(max(0, -d2), min(nz, nz - d2)):
+                out[i, j, k] = _move_free(edge, m, i, j, k, d0, d1, d2, a)
+    return out
 
 
 @_njit
@@ -704,6 +717,27 @@ class RouteMap3D:
         W = hull.equations[:, :3] / -hull.equations[:, 3:]
         W = W[np.all(W >= -1e-12, axis=1)]
         return np.unique(np.round(np.maximum(W, 0.0), 12), axis=0) * (1.0 - 1e-9)
+
+    def move_free(self, mode: int, direction: Sequence[int]) -> np.ndarray:
+        """Where the search may move by ``direction`` (``(di, dj, dk)`` in ``{-1, 0, 1}``) in ``mode``.
+
+        Returns:
+            ``(nx, ny, nz)`` bool, true at the cells the move starts from (all false for a
+            diagonal the search does not use in this mode).
+
+        Raises:
+            InputError: a bad mode or direction.
+        """
+        d = np.asarray(direction)
+        if d.shape != (3,) or not np.all(np.isin(d, (-1, 0, 1))) or not d.any():
+            raise InputError(f"direction must be three of -1, 0, 1, not all 0, got {direction!r}")
+        if isinstance(mode, bool) or not isinstance(mode, int | np.integer) or not 0 <= mode < len(self.modes):
+            raise InputError(f"mode must be an integer in [0, {len(self.modes)}), got {mode!r}")
+        hit = np.nonzero(np.all(self._moves == d, axis=1))[0]
+        a = int(self._move_axis[mode, hit[0]]) if len(hit) else -1
+        if a < 0:
+            return np.zeros(self.shape_cells, dtype=bool)
+        return _moves_free(self.edges, int(mode), int(d[0]), int(d[1]), int(d[2]), a)
 
     # -- grid helpers -------------------------------------------------------------------------
     def cell_of(self, point: np.ndarray | Sequence[float]) -> tuple[int, int, int]:

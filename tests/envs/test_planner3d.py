@@ -43,6 +43,8 @@ BODY = Box(SIZE)
 #: Level and rolled half extents, straight from the box's size (not from the planner).
 HALVES = np.array([[0.25, 0.25, 0.075], [0.25, 0.075, 0.25]])
 C = 0.05
+SMALL = Box((0.3, 0.3, 0.1))
+SMALL_HALVES = np.array([[0.15, 0.15, 0.05], [0.15, 0.05, 0.15]])
 
 
 # --------------------------------------------------------------------------------------------
@@ -224,6 +226,28 @@ def test_free_cells_and_axis_edges_equal_box_clearance_of_every_cell(seed):
     assert 0.05 < rm.free.mean() < 0.95  # the worlds are neither empty nor solid
 
 
+# Clearances off the 5 cm lattice of the boundary distances (no rounding ties there).
+@pytest.mark.parametrize(("seed", "clearance"), [(0, 0.0131), (1, 0.0131), (2, 0.0437)])
+def test_every_move_is_free_exactly_when_the_box_spanning_both_ends_is(seed, clearance):
+    """All 26 moves from every cell: the planner's edge unions against the box spanning both
+    placements (thin along z in the level mode, so z is the main axis of its z diagonals)."""
+    world = small_world(seed)
+    res = np.array([0.1, 0.1, 0.2])
+    rm = RouteMap3D(world, SMALL, resolution=res, clearance=clearance)
+    P, n = grid_centres(world, res)
+    for m in (LEVEL, ROLLED):
+        for d in np.array(list(np.ndindex(3, 3, 3))) - 1:
+            if not d.any():
+                continue
+            truth = np.zeros(n, dtype=bool)
+            src = tuple(slice(max(0, -d[a]), n[a] - max(0, d[a])) for a in range(3))
+            dst = tuple(slice(max(0, d[a]), n[a] - max(0, -d[a])) for a in range(3))
+            mid = ((P[src] + P[dst]) / 2).reshape(-1, 3)
+            ok = world.box_clearance(mid, SMALL_HALVES[m] + np.abs(d) * res / 2) >= clearance
+            truth[src] = ok.reshape(P[src].shape[:3])
+            np.testing.assert_array_equal(rm.move_free(m, d), truth, err_msg=f"mode {m} move {d}")
+
+
 def test_turns_are_allowed_only_where_the_rotating_body_is_clear():
     """A sphere on the diagonal of the roll (missing both the level and the rolled box) blocks
     the turn there; the sampled sweep clears every cell where the planner allows a turn."""
@@ -339,8 +363,6 @@ def test_a_curtain_of_spheres_is_passed_under_or_over(under):
 # --------------------------------------------------------------------------------------------
 # Random worlds against brute force
 # --------------------------------------------------------------------------------------------
-SMALL = Box((0.3, 0.3, 0.1))
-SMALL_HALVES = np.array([[0.15, 0.15, 0.05], [0.15, 0.05, 0.15]])
 RES = np.array([0.1, 0.1, 0.2])
 DIRS = np.array([d for d in np.ndindex(3, 3, 3) if d > (1, 1, 1)]) - 1  # 13 of the 26, one per pair
 
