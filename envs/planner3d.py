@@ -31,10 +31,11 @@ Moves and why every one is collision free:
   function at a fine sampling, padded by ``radius * angle * dt / 2``, the farthest a body point
   moves between samples); the switch is allowed at a cell where all of them keep ``clearance``.
 
-The search is A* (compiled with numba, on the implicit graph, heuristic ``min(mode_costs)``
-times the straight distance, so the grid path is optimal for the costs): a move costs its
-length times the mode's factor (``mode_costs``, rolled dearer, so the body rolls only where it
-must), a switch ``switch_cost``. Start and goal are snapped to the nearest free cell reachable by
+The search is A* (compiled with numba, on the implicit graph): a move costs its length times
+the mode's factor (``mode_costs``, rolled dearer, so the body rolls only where it must), a switch
+``switch_cost``. The heuristic is ``min(mode_costs)`` times the obstacle-free grid distance (the
+gauge of the convex hull of the unit-cost moves, a norm no move beats), consistent, so the grid
+path is optimal for these costs. Start and goal are snapped to the nearest free cell reachable by
 a straight leg that keeps ``clearance`` (or half of the point's own clearance, when that is less:
 a replan from inside the margin).
 
@@ -42,6 +43,11 @@ Post-processing: within each run of one mode the grid path is shortened by line 
 segment is accepted when the boxes spanning its sub-segments of at most ``check_step`` keep
 ``clearance``: each bounds its sub-segment's sweep, so an accepted segment is free, not only
 sampled); the switch points stay where the search put them.
+
+Routes are handed to :class:`LocalReference3D`; :attr:`Route3D.switch_begin` records, for each
+switch, from how far before it the turn is clear (in the open before a gate: early; inside a
+slot: only at its end), which the reference uses to start rolling ahead of a slot but never
+inside one.
 
 When there is no route, :class:`NoRoute3DError` (a :class:`envs.global_planner.NoRouteError`)
 says why: the start or goal is in collision, no free cell is near it, or the region reachable
@@ -89,8 +95,8 @@ __all__ = [
 #: Mode indices of :func:`default_modes`.
 LEVEL, ROLLED = 0, 1
 
-#: Largest number of search nodes (modes x cells) accepted; A* keeps ~17 bytes a node.
-MAX_NODES = 60_000_000
+#: Largest number of search nodes (modes x cells) accepted: A* keeps ~17 bytes a node, the fields ~5.
+MAX_NODES = 20_000_000
 
 #: Relative tolerance for grid sizes: 8 / 0.1 must give 80 cells, not 81.
 _GRID_TOL = 1e-9
@@ -417,7 +423,7 @@ def _grid_norm(W, x, y, z):  # pragma: no cover - compiled
 
 @_njit
 def _astar(
-    edge, switch, pair, moves, move_axis, move_len, mode_cost, switch_cost, h, start, goal, goal_any, W
+    edge, switch, pair, moves, move_axis, move_len, mode_cost, switch_cost, h, start, goal, W
 ):  # pragma: no cover
     """A* over (mode, i, j, k), heuristic :func:`_grid_norm` (``W`` scaled by the cheapest
     mode's cost), ties to the larger cost so far. Returns ``(goal node or -1, parent, g, closed)``."""
@@ -444,7 +450,7 @@ def _astar(
         r = r // ny
         i = r % nx
         m = r // nx
-        if i == gi and j == gj and k == gk and (goal_any or m == goal[0]):
+        if i == gi and j == gj and k == gk and m == goal[0]:
             found = u
             break
         gu = g[u]
@@ -839,7 +845,7 @@ class RouteMap3D:
         start: Sequence[float] | np.ndarray,
         goal: Sequence[float] | np.ndarray,
         start_mode: int = 0,
-        goal_mode: int | None = 0,
+        goal_mode: int = 0,
     ) -> Route3D:
         """A route from ``start`` to ``goal`` (``(x, y, z)`` body positions).
 
@@ -847,7 +853,7 @@ class RouteMap3D:
             start: start position.
             goal: goal position.
             start_mode: mode at the start.
-            goal_mode: mode at the goal, ``None`` for any.
+            goal_mode: mode at the goal.
 
         Returns:
             The shortened route, its modes and switch points.
@@ -858,21 +864,9 @@ class RouteMap3D:
         """
         t0 = time.perf_counter()
         s, sm = self._check_pose(start, start_mode, "start")
-        g, gm = self._check_pose(goal, 0 if goal_mode is None else goal_mode, "goal")
+        g, gm = self._check_pose(goal, goal_mode, "goal")
         s_cell, _ = self._snap(s, sm, "start")
-        if goal_mode is None:
-            errors = []
-            for m in range(len(self.modes)):
-                try:
-                    g_cell, _ = self._snap(g, m, "goal")
-                    gm = m
-                    break
-                except NoRoute3DError as exc:
-                    errors.append(exc)
-            else:
-                raise errors[0]
-        else:
-            g_cell, _ = self._snap(g, gm, "goal")
+        g_cell, _ = self._snap(g, gm, "goal")
         found, parent, cost, closed = _astar(
             self.edges,
             self.switch_free,
@@ -885,7 +879,6 @@ class RouteMap3D:
             self.resolution,
             np.array([sm, *s_cell], dtype=np.int64),
             np.array([gm, *g_cell], dtype=np.int64),
-            goal_mode is None,
             self._heuristic,
         )
         if found < 0:
@@ -1024,7 +1017,7 @@ def plan_route3d(
     start: Sequence[float] | np.ndarray,
     goal: Sequence[float] | np.ndarray,
     start_mode: int = 0,
-    goal_mode: int | None = 0,
+    goal_mode: int = 0,
     **options: object,
 ) -> Route3D:
     """A route for ``shape`` from ``start`` to ``goal`` through ``world`` (``options`` are

@@ -226,12 +226,19 @@ def test_free_cells_and_axis_edges_equal_box_clearance_of_every_cell(seed):
     assert 0.05 < rm.free.mean() < 0.95  # the worlds are neither empty nor solid
 
 
+def floating_disk_world():
+    """Thin disks (z in [0.37, 0.43]) between the level boxes of layers z = 0.3 and 0.5 (which
+    cover [0.25, 0.35] and [0.45, 0.55]): only moves between the layers meet them."""
+    cyl = np.array([(1.0, 1.0, 0.3, 0.37, 0.43), (2.2, 0.6, 0.15, 0.37, 0.43), (2.0, 1.5, 0.2, 0.77, 0.83)])
+    return WorldMap3D(np.array([[0.0, 0.0, 0.0], [3.0, 2.0, 1.2]]), cylinders=cyl)
+
+
 # Clearances off the 5 cm lattice of the boundary distances (no rounding ties there).
-@pytest.mark.parametrize(("seed", "clearance"), [(0, 0.0131), (1, 0.0131), (2, 0.0437)])
+@pytest.mark.parametrize(("seed", "clearance"), [(0, 0.0131), (1, 0.0131), (2, 0.0437), (None, 0.0131)])
 def test_every_move_is_free_exactly_when_the_box_spanning_both_ends_is(seed, clearance):
     """All 26 moves from every cell: the planner's edge unions against the box spanning both
     placements (thin along z in the level mode, so z is the main axis of its z diagonals)."""
-    world = small_world(seed)
+    world = small_world(seed) if seed is not None else floating_disk_world()
     res = np.array([0.1, 0.1, 0.2])
     rm = RouteMap3D(world, SMALL, resolution=res, clearance=clearance)
     P, n = grid_centres(world, res)
@@ -246,6 +253,9 @@ def test_every_move_is_free_exactly_when_the_box_spanning_both_ends_is(seed, cle
             ok = world.box_clearance(mid, SMALL_HALVES[m] + np.abs(d) * res / 2) >= clearance
             truth[src] = ok.reshape(P[src].shape[:3])
             np.testing.assert_array_equal(rm.move_free(m, d), truth, err_msg=f"mode {m} move {d}")
+    if seed is None:  # the disks block climbing through them and nothing else
+        up = rm.move_free(LEVEL, (0, 0, 1))
+        assert not up[10, 10, 1] and rm.free[LEVEL][10, 10, 1] and rm.free[LEVEL][10, 10, 2]
 
 
 def test_turns_are_allowed_only_where_the_rotating_body_is_clear():
