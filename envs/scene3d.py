@@ -165,6 +165,14 @@ def circumscribed_vertices(shape: Shape3D, n_directions: int = MESH_DIRECTIONS) 
     return V, excess
 
 
+def _groups(rows: np.ndarray) -> dict[tuple[float, ...], np.ndarray]:
+    """Indices of identical rows, keyed by the row (first-seen order)."""
+    out: dict[tuple[float, ...], list[int]] = {}
+    for i, row in enumerate(rows.tolist()):
+        out.setdefault(tuple(row), []).append(i)
+    return {k: np.array(v) for k, v in out.items()}
+
+
 class BulletScene3D:
     """A PyBullet client holding one 3D world and one free-flying robot body.
 
@@ -210,13 +218,17 @@ class BulletScene3D:
         self.robot_reach = 0.0
 
     # ------------------------------------------------------------------------------------------
-    def _static(self, col: int, vis: int, position, orientation=(0.0, 0.0, 0.0, 1.0), margin=None) -> int:
+    def _bodies(self, col: int, vis: int, positions: np.ndarray, margin: float | None = None) -> list[int]:
+        """Static bodies of one shape at ``positions`` ``(k, 3)`` (one batched call), their ids."""
         c = self.client
-        body = p.createMultiBody(0, col, vis, basePosition=list(position), baseOrientation=list(orientation),
-                                 physicsClientId=c)  # fmt: skip
+        if len(positions) == 1:
+            ids = [p.createMultiBody(0, col, vis, basePosition=positions[0].tolist(), physicsClientId=c)]
+        else:
+            ids = list(p.createMultiBody(0, col, vis, batchPositions=positions.tolist(), physicsClientId=c))
         if margin is not None:
-            p.changeDynamics(body, -1, collisionMargin=margin, physicsClientId=c)
-        return body
+            for body in ids:
+                p.changeDynamics(body, -1, collisionMargin=margin, physicsClientId=c)
+        return ids
 
     def build(self, world: WorldMap3D, robot: Shape3D) -> None:
         """Clear the client and create the boundary, the obstacles of ``world`` and the robot.
@@ -235,23 +247,26 @@ class BulletScene3D:
             raise InputError(f"robot must be a 3D shape (sos_safety.Shape3D), got {type(robot).__name__}")
         c, gui = self.client, self.gui
         p.resetSimulation(physicsClientId=c)
-        ids: list[int] = []
         bark, leaf = [0.45, 0.3, 0.2, 1.0], [0.2, 0.55, 0.25, 1.0]
-        for x, y, r, z0, z1 in world.cylinders:
-            length = float(z1 - z0)
-            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=float(r), height=length, physicsClientId=c)
+        # One collision shape per distinct size and one batched createMultiBody per shape: PyBullet
+        # takes ~0.3 ms per createMultiBody call, and a batch of hundreds costs about one call.
+        cyl_ids = np.zeros(len(world.cylinders), dtype=int)
+        for key, rows in _groups(world.cylinders[:, 2:5]).items():
+            r, z0, z1 = key
+            col = p.createCollisionShape(p.GEOM_CYLINDER, radius=r, height=z1 - z0, physicsClientId=c)
             vis = (
-                p.createVisualShape(
-                    p.GEOM_CYLINDER, radius=float(r), length=length, rgbaColor=bark, physicsClientId=c
-                )  # fmt: skip
+                p.createVisualShape(p.GEOM_CYLINDER, radius=r, length=z1 - z0, rgbaColor=bark, physicsClientId=c)
                 if gui
                 else -1
             )
-            ids.append(self._static(col, vis, (x, y, 0.5 * (z0 + z1)), margin=OBSTACLE_MARGIN))
-        for x, y, z, r in world.spheres:
-            col = p.createCollisionShape(p.GEOM_SPHERE, radius=float(r), physicsClientId=c)
-            vis = p.createVisualShape(p.GEOM_SPHERE, radius=float(r), rgbaColor=leaf, physicsClientId=c) if gui else -1
-            ids.append(self._static(col, vis, (x, y, z)))
+            pos = np.column_stack([world.cylinders[rows, :2], np.full(len(rows), 0.5 * (z0 + z1))])
+            cyl_ids[rows] = self._bodies(col, vis, pos, margin=OBSTACLE_MARGIN)
+        sph_ids = np.zeros(len(world.spheres), dtype=int)
+        for (r,), rows in _groups(world.spheres[:, 3:4]).items():
+            col = p.createCollisionShape(p.GEOM_SPHERE, radius=r, physicsClientId=c)
+            vis = p.createVisualShape(p.GEOM_SPHERE, radius=r, rgbaColor=leaf, physicsClientId=c) if gui else -1
+            sph_ids[rows] = self._bodies(col, vis, world.spheres[rows, :3])
+        ids: list[int] = [*cyl_ids.tolist(), *sph_ids.tolist()]
         lo, hi = world.bounds
         mid = 0.5 * (lo + hi)
         for axis in (2, 0, 1):  # ground, ceiling, then the walls (BOUNDARY_FACES)
@@ -261,7 +276,7 @@ class BulletScene3D:
                 position = mid.copy()
                 position[axis] = face
                 col = p.createCollisionShape(p.GEOM_PLANE, planeNormal=normal.tolist(), physicsClientId=c)
-                ids.append(self._static(col, -1, position))
+                ids.extend(self._bodies(col, -1, position[None]))
         self.obstacle_ids = np.array(ids, dtype=int)
 
         if isinstance(robot, Box):
