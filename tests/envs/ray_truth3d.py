@@ -90,11 +90,12 @@ def first_hit(
 
 def grazing_rays(
     rng: np.random.Generator, world: WorldMap3D, n: int, offsets: tuple[float, float] = (1e-7, 4e-3)
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``n`` rays that pass tangentially at a distance ``+-|offset|`` (log-uniform in ``offsets``)
     from a random surface point of a random obstacle (sphere, cylinder side, or cylinder rim),
-    starting 0.5-3 m before it in free space."""
-    O, D = [], []
+    starting 0.5-3 m before it in free space: ``(origins, directions, obstacle)`` with the
+    obstacle numbered as in :func:`first_hit`."""
+    O, D, K = [], [], []
     n_cyl, n_sph = len(world.cylinders), len(world.spheres)
     while len(O) < n:
         k = int(rng.integers(n_cyl + n_sph))
@@ -123,7 +124,8 @@ def grazing_rays(
         if world.point_clearance(o[None])[0] > 0.02:
             O.append(o)
             D.append(tangent)
-    return np.array(O), np.array(D)
+            K.append(k)
+    return np.array(O), np.array(D), np.array(K)
 
 
 def signed_distance(P: np.ndarray, world: WorldMap3D) -> np.ndarray:

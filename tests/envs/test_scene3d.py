@@ -314,7 +314,7 @@ def _rays(rng: np.random.Generator, n_random: int, n_grazing: int) -> tuple[np.n
     aim = targets[rng.integers(len(targets), size=n_random // 2)] + rng.normal(scale=0.05, size=(n_random // 2, 3))
     D = np.concatenate([aim - O[: n_random // 2], rng.normal(size=(n_random - n_random // 2, 3))])
     D /= np.linalg.norm(D, axis=1, keepdims=True)
-    Og, Dg = grazing_rays(rng, WORLD, n_grazing)
+    Og, Dg, _ = grazing_rays(rng, WORLD, n_grazing)
     return np.concatenate([O, Og]), np.concatenate([D, Dg])
 
 
