@@ -16,11 +16,13 @@ Two ways to cast, the same result up to Bullet's 1 mm ray tolerance (:mod:`envs.
   segments about ``2 r`` long, is bounded by a sphere whose angular cap (half-angle
   ``asin(rho / L)`` at distance ``L``) is mapped to the rings within that angle and to the
   azimuths within ``asin(sin(beta) / cos(elevation))`` (the meridians tangent to the cap; all
-  azimuths when the cap holds a pole). About 2-4 ms per 16 x 360 scan in the default forest;
-  it sees only what the world map holds;
+  azimuths when the cap holds a pole). About 1.3 ms (at most 2 ms) per 16 x 360 scan in the
+  default forest (measured on a shared 2-core machine); it sees only what the world map holds;
 * ``backend="bullet"``: :meth:`envs.scene3d.BulletScene3D.cast_rays` (``p.rayTestBatch``); sees
-  whatever the PyBullet scene holds, 20-80 ms per 16 x 360 scan in the default forest (Bullet
-  casts rays against cylinders by a convex cast that is slow next to many tall trunks).
+  whatever the PyBullet scene holds, within Bullet's 1 mm ray tolerance; 16-68 ms per 16 x 360
+  scan in the default forest (median 28 ms single-threaded): Bullet casts rays against
+  cylinders by an iterative convex cast, slow next to many tall trunks, and an empty scene
+  already costs ~3 ms of call overhead.
 
 The robot never returns a beam (Bullet's collision filter; the analytic cast does not know it).
 A beam that starts inside an obstacle returns range 0 (analytic).

@@ -18,8 +18,9 @@ From a :class:`~envs.world_map3d.WorldMap3D`:
 Collision margins (what remains of Bullet's "rounded" shapes), measured with
 ``getClosestPoints`` and ``rayTestBatch`` (``tests/envs/test_scene3d.py``):
 
-* the robot's margin is 0: its closest points are exact (a box, a mesh, against spheres,
-  cylinders and planes, to 1e-12 m in the test's cases);
+* the robot's margin is 0: its closest points are exact (a box against spheres and planes to
+  1e-9 m in the tests; a margin would round the box's edges or pad the mesh). Bullet's ray cast
+  misses most boxes and meshes of margin 0, which does not matter here: rays skip the robot;
 * a sphere's margin is its radius (exact); a cylinder keeps ``OBSTACLE_MARGIN = 1e-4`` m (its
   rims are rounded by that much, so a distance to a rim reads up to ``(sqrt 2 - 1) 1e-4`` m
   long). Margin 0 is allowed but breaks Bullet's ray cast against cylinders (measured: 4 % of
@@ -29,7 +30,14 @@ Collision margins (what remains of Bullet's "rounded" shapes), measured with
   outside every obstacle within 1 mm of its surface (its range short of the exact entry by at
   most ``1 mm / cos`` of the angle of incidence: centimetres for grazing rays), a ray passing
   within 1 mm of an obstacle may return on it, and a ray that enters an obstacle always returns.
-  Planes are exact. Rays starting inside an obstacle are ill-defined in Bullet.
+  Planes are exact. Rays starting inside an obstacle are ill-defined in Bullet. Measured on
+  3,600 rays (a third grazing): hit points at signed distance -3.3e-6 .. 1.0e-3 m from the
+  surface, 3 returns from rays passing within 1 mm, no ray that enters an obstacle lost, plane
+  hits exact to 2e-15 m; on non-grazing obstacle hits the range error has median 5e-5 m and is
+  below 1e-6 m for only 17 % of them (so Bullet is not exact to 1e-6 there).
+
+Building is PyBullet-bound: about 0.2 ms per static body even in batches (``createMultiBody``
+with ``batchPositions``, one per obstacle size), about 0.2 s for the default forest's ~870.
 """
 
 from __future__ import annotations
@@ -276,7 +284,12 @@ class BulletScene3D:
                 position = mid.copy()
                 position[axis] = face
                 col = p.createCollisionShape(p.GEOM_PLANE, planeNormal=normal.tolist(), physicsClientId=c)
-                ids.extend(self._bodies(col, -1, position[None]))
+                vis = -1
+                if gui and axis == 2 and side > 0:  # show the ground as a thin slab below z_min
+                    half = [0.5 * (hi[0] - lo[0]), 0.5 * (hi[1] - lo[1]), 0.01]
+                    vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, visualFramePosition=[0, 0, -0.01],
+                                              rgbaColor=[0.5, 0.45, 0.35, 1], physicsClientId=c)  # fmt: skip
+                ids.extend(self._bodies(col, vis, position[None]))
         self.obstacle_ids = np.array(ids, dtype=int)
 
         if isinstance(robot, Box):
