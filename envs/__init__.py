@@ -7,7 +7,9 @@ Importing this package registers:
 * ``SOSNav/IndoorA1-v0``: the URDF Unitree A1 walking through a 3 m x 12 m room
   (:class:`envs.IndoorA1Env`);
 * ``SOSNav/Map-v0``: a user's occupancy map from a PNG or NumPy grid (:class:`envs.MapEnv`);
-* ``SOSNav/Crowd-v0``: a plaza with people walking on their own paths (:class:`envs.CrowdEnv`).
+* ``SOSNav/Crowd-v0``: a plaza with people walking on their own paths (:class:`envs.CrowdEnv`);
+* ``SOSNav/Forest3D-v0``: a free-flying box or ellipsoid through a 3D forest with a 3D lidar
+  (:class:`envs.Forest3DEnv`, the SE(3) controller's world).
 
 Every env takes ``faults={...}`` (:class:`envs.Faults`: lost beams and scans, ghosts, noise, late
 and sparse scans, command latency, twist and odometry error; pushes, payload and friction for
@@ -30,6 +32,7 @@ from . import _pybullet  # noqa: F401  (first: loads PyBullet without its banner
 from .crowd import CrowdEnv
 from .faults import Faults
 from .forest import ForestEnv
+from .forest3d import Forest3DEnv
 from .indoor import IndoorA1Env
 from .lturn import LTurnEnv
 from .map_env import MapEnv
@@ -43,6 +46,7 @@ _ENVS = {
     "SOSNav/IndoorA1-v0": ("envs.indoor:IndoorA1Env", 6000),  # 120 s at 50 Hz
     "SOSNav/Map-v0": ("envs.map_env:MapEnv", 15000),  # 300 s at 50 Hz
     "SOSNav/Crowd-v0": ("envs.crowd:CrowdEnv", 6000),  # 120 s at 50 Hz
+    "SOSNav/Forest3D-v0": ("envs.forest3d:Forest3DEnv", 1500),  # 150 s at 10 Hz
 }
 #: ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` (:mod:`envs.vector`).
 _VECTOR = {
@@ -58,6 +62,7 @@ __all__ = [
     "CrowdEnv",
     "EpisodeRecorder",
     "Faults",
+    "Forest3DEnv",
     "ForestEnv",
     "IndoorA1Env",
     "LTurnEnv",

@@ -75,9 +75,9 @@ class WorldMap3D:
         return self.bounds[1] - self.bounds[0]
 
     def point_clearance(self, points: np.ndarray) -> np.ndarray:
-        """``(N,)`` distance from each point to the nearest solid point (negative inside an
-        obstacle or outside the bounds: minus the distance to the free space, for spheres,
-        cylinders and the boundary alike)."""
+        """``(N,)`` distance from each point to the nearest solid point; negative inside an
+        obstacle (minus the distance to its surface, exact for spheres and cylinders) or outside
+        the bounds (minus the largest distance past one side)."""
         return self.box_clearance(points, np.zeros(3))
 
     def box_clearance(self, centers: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
@@ -102,8 +102,12 @@ class WorldMap3D:
             gx = np.maximum(np.abs(cyl[None, :, 0] - C[:, None, 0]) - h[0], 0.0)
             gy = np.maximum(np.abs(cyl[None, :, 1] - C[:, None, 1]) - h[1], 0.0)
             d_xy = np.hypot(gx, gy) - cyl[None, :, 2]
-            d_z = np.maximum(np.maximum(cyl[None, :, 3] - hi[:, None, 2], lo[:, None, 2] - cyl[None, :, 4]), 0.0)
-            d = np.where(d_xy > 0.0, np.hypot(np.maximum(d_xy, 0.0), d_z), np.where(d_z > 0.0, d_z, d_xy))
+            gap_z = np.maximum(cyl[None, :, 3] - hi[:, None, 2], lo[:, None, 2] - cyl[None, :, 4])
+            d_z = np.maximum(gap_z, 0.0)
+            # Overlapping: the shallower way out, radially or through a cap (gap_z < 0 is minus
+            # the height overlap), so that a point's value is exactly minus its depth.
+            inside = np.maximum(d_xy, gap_z)
+            d = np.where(d_xy > 0.0, np.hypot(np.maximum(d_xy, 0.0), d_z), np.where(d_z > 0.0, d_z, inside))
             best = np.minimum(best, d.min(axis=1))
         sph = self.spheres
         if len(sph):

@@ -9,6 +9,7 @@
     sos-nav track --trajectory route.csv --map map.yaml --interpolate linear --robot rectangle:0.6x0.4
     sos-nav train --algo ppo --filter              # PPO with the safety filter (sos_nav.train)
     sos-nav stress --scenarios sensor,combined --seeds 0-9 --workers 2   # the fault matrix (sos_nav.stress)
+    sos-nav forest3d --runs 10                     # the SE(3) controller through 3D forests (sos_nav.forest3d)
 
 Each command shows a progress bar, prints its tables and ends with the report's path.
 """
@@ -92,7 +93,7 @@ def _common(p: argparse.ArgumentParser, methods: str, workers: int, out_name: st
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,track,stress,train}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{lturn,forest,a1,track,stress,forest3d,train}")
 
     p = sub.add_parser("lturn", help="Table I: solve times of the paper's four shapes and the rectangle in the L-turn")
     p.add_argument(
@@ -166,6 +167,26 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, ",".join(stress.DEFAULT_METHODS), 2, "stress", out="results/stress")
     p.set_defaults(sub_parser=p)
 
+    p = sub.add_parser("forest3d", help="the SE(3) controller through 3D forests: tracking, a random policy, speed")
+    p.add_argument("--runs", type=int, default=10, help="forests per body (default: 10)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--robots", default="box,ellipsoid", help="comma-separated bodies: box, ellipsoid (default: both)")
+    p.add_argument(
+        "--random-steps", type=int, default=2000, help="steps of the random policy behind the filter (0: skip)"
+    )
+    p.add_argument(
+        "--planar-steps", type=int, default=600, help="planar forest steps for the solve-time comparison (0: skip)"
+    )
+    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
+    p.add_argument("--workers", type=int, default=2, help="parallel runs (default: 2)")
+    p.add_argument(
+        "--env-arg", action="append", default=[], metavar="KEY=VALUE", help="env option, repeatable (JSON value)"
+    )
+    p.add_argument("--out", default="results", help="report folder (default: results)")
+    p.add_argument("--name", default="forest3d", help="report file stem (default: forest3d)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(sub_parser=p)
+
     sub.add_parser(
         "train",
         help="stable-baselines3 PPO/SAC with and without the filter (sos-nav train --help)",
@@ -196,6 +217,8 @@ def _run(args, argv: list[str]) -> int:
         return _track(args, argv)
     if args.command == "stress" and args.list:
         return _list_scenarios()
+    if args.command == "forest3d":
+        return _forest3d(args, argv)
     methods = _csv_list(args.methods)
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
@@ -254,6 +277,45 @@ def _run(args, argv: list[str]) -> int:
     body = report.text.split("\n## Every run")[0]
     print(body)
     print(f"report: {report.markdown} (and {report.csv.name}, {report.figure.name})")
+    return 0
+
+
+def _forest3d(args, argv: Sequence[str]) -> int:
+    from .forest3d import ROBOTS, run_forest3d
+
+    robots = _csv_list(args.robots)
+    bad = [r for r in robots if r not in ROBOTS]
+    if bad or not robots:
+        raise CLIError(f"--robots: unknown or no bodies {bad}; choose from {', '.join(ROBOTS)}")
+    for name in ("runs", "workers"):
+        if getattr(args, name) < 1:
+            raise CLIError(f"--{name} must be >= 1")
+    if args.random_steps < 0 or args.planar_steps < 0:
+        raise CLIError("--random-steps and --planar-steps must be >= 0")
+    try:
+        env_kwargs = parse_env_args(args.env_arg)
+        if "robot" in env_kwargs:
+            raise CLIError("--env-arg robot=...: choose the bodies with --robots")
+        check_env_args(env_kwargs, ["SOSNav/Forest3D-v0"])
+        md = run_forest3d(
+            robots=robots,
+            runs=args.runs,
+            first_seed=args.first_seed,
+            random_steps=args.random_steps,
+            planar_steps=args.planar_steps,
+            env_kwargs=env_kwargs,
+            max_steps=args.max_steps,
+            workers=args.workers,
+            out=args.out,
+            name=args.name,
+            command=f"{PROG} " + " ".join(argv),
+            progress=False if args.no_progress else None,
+        )
+    except (RuntimeError, ValueError) as err:
+        raise CLIError(str(err)) from None
+    text = md.read_text()
+    print(text.split("\n## Every run")[0])
+    print(f"report: {md} (and {md.stem}.csv, {md.stem}.png)")
     return 0
 
 

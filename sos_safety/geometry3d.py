@@ -58,6 +58,15 @@ class Pose3D:
     def __setattr__(self, name, value):
         raise AttributeError("Pose3D is immutable")
 
+    def __eq__(self, other: object) -> bool:
+        """The same position and rotation, exactly."""
+        if not isinstance(other, Pose3D):
+            return NotImplemented
+        return bool(np.array_equal(self.position, other.position) and np.array_equal(self.rotation, other.rotation))
+
+    def __hash__(self) -> int:
+        return hash(((self.position + 0.0).tobytes(), (self.rotation + 0.0).tobytes()))  # + 0.0: -0.0 to 0.0
+
     @classmethod
     def from_matrix(cls, T: np.ndarray) -> Pose3D:
         """From a 4x4 homogeneous transform."""

@@ -23,7 +23,7 @@ def relative_links(text: str) -> list[str]:
 
 
 def test_the_link_pattern_finds_links_and_skips_urls():
-    text = "see [a](docs/x.md), ![fig](f.png \"t\"), [web](https://x.org), [here](#top), [b](y.md#sec)"
+    text = 'see [a](docs/x.md), ![fig](f.png "t"), [web](https://x.org), [here](#top), [b](y.md#sec)'
     assert relative_links(text) == ["docs/x.md", "f.png", "y.md"]
 
 

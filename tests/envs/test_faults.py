@@ -207,9 +207,7 @@ def test_memory_drift_bound_covers_odometry_error():
 @settings(max_examples=60, deadline=None)
 @given(
     st.lists(
-        st.tuples(
-            st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1, 1), st.floats(0.005, 0.04)
-        ),
+        st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1, 1), st.floats(0.005, 0.04)),
         min_size=1,
         max_size=4,
     ),
@@ -373,9 +371,7 @@ def test_safety_filter_certifies_from_where_the_late_command_takes_effect():
     from sos_safety import SafetyFilter
     from sos_safety.wrappers import execution_model_for_env
 
-    env = SafetyFilter(
-        gym.make("SOSNav/Forest-v0", faults={"command_latency": 0.06, "twist_error": 0.15}, length=12.0)
-    )
+    env = SafetyFilter(gym.make("SOSNav/Forest-v0", faults={"command_latency": 0.06, "twist_error": 0.15}, length=12.0))
     u, model = env.unwrapped, execution_model_for_env(env)
     obs, info = env.reset(seed=1)
     rng = np.random.default_rng(0)
@@ -385,6 +381,7 @@ def test_safety_filter_certifies_from_where_the_late_command_takes_effect():
         if np.any(action) and env.last_result.certified:
             in_flight = info["commands_in_flight"]
             region = info["free_region"].transform(model.predicted_start(in_flight))
+
             def deviation(t, in_flight=in_flight, action=action):
                 return model.deviation((*in_flight, (action, t)), 0, 0, 0)
 

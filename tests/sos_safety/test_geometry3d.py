@@ -337,3 +337,14 @@ def test_certify_rejects_mixed_dimensions():
     assert certify(Box(), region3).contained
     assert not certify(Box(), region3, Pose3D((0.9, 0, 0))).contained
     assert math.isclose(certify(Box((0.6, 0.3, 0.2)), region3).margin, 0.7)
+
+
+def test_pose3d_equality_and_hash():
+    from sos_safety import Pose3D, se3_exp
+
+    ref = se3_exp([0.1, -0.2, 0.3, 1.0, 0.0, -0.5], 0.7)
+    a, b = Pose3D(ref.position, ref.rotation), Pose3D(ref.position, ref.rotation)
+    assert a == b and hash(a) == hash(b)
+    assert a != Pose3D(a.position + [0, 0, 1e-12], a.rotation)
+    assert Pose3D([0.0, -0.0, 0.0]) == Pose3D() and hash(Pose3D([0.0, -0.0, 0.0])) == hash(Pose3D())
+    assert (a == "pose") is False
