@@ -230,6 +230,13 @@ PARTS: tuple[Part, ...] = (
         2,
     ),
     Part(
+        "forest3d",
+        "the SE(3) controller through 3D forests: 10 forests per body, random policies behind the filter, speed",
+        ("sos-nav", "forest3d", "--runs", "10", "--out", "{out}", "--no-progress"),
+        ("forest3d.md", "forest3d.csv", "forest3d.png"),
+        6,
+    ),
+    Part(
         "ppo",
         "PPO with and without the filter on the batched vector env (8 worlds per arm, one arm after the other)",
         (

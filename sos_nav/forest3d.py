@@ -18,6 +18,7 @@ Three parts, in one run:
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
 import time
 from collections import Counter
 from collections.abc import Sequence
@@ -34,6 +35,13 @@ logger = logging.getLogger(__name__)
 
 ROBOTS = ("box", "ellipsoid")
 ENV_ID = "SOSNav/Forest3D-v0"
+#: Random policies: uniform over the action box, or with the forward speed drawn in
+#: ``[0.3, 1] v_max`` (so that the body keeps running into the forest and the filter must act).
+POLICIES = ("uniform", "forward")
+
+#: One tracker per body and env settings per worker process, kept across its runs as on a robot
+#: that runs for hours: each relaxation's program is compiled once (20-600 ms) on first use.
+_AGENTS: dict[str, object] = {}
 
 
 @dataclass
@@ -85,7 +93,10 @@ def _track(robot: str, seed: int, env_kwargs: dict, max_steps: int | None) -> Ru
         env = gym.wrappers.TimeLimit(env.unwrapped, max_steps)
     run = Run3D("track", robot, seed, times={k: [] for k in ("lidar", "free_region", "solve", "step", "collision")})
     try:
-        agent = SOSTrackerAgent.for_env(env)
+        key = repr((robot, sorted(env_kwargs.items())))
+        agent = _AGENTS.get(key)
+        if agent is None:
+            agent = _AGENTS[key] = SOSTrackerAgent.for_env(env)
         obs, info = env.reset(seed=seed)
         u = env.unwrapped
         gate = u.world.gate
@@ -134,24 +145,27 @@ def _track(robot: str, seed: int, env_kwargs: dict, max_steps: int | None) -> Ru
     return run
 
 
-def _random(robot: str, seed: int, env_kwargs: dict, steps: int) -> Run3D:
+def _random(robot: str, seed: int, env_kwargs: dict, steps: int, policy: str = "uniform") -> Run3D:
     import gymnasium as gym
 
     import envs  # noqa: F401
     from sos_safety import SafetyFilter
 
     env = SafetyFilter(gym.make(ENV_ID, robot=robot, **env_kwargs))
-    run = Run3D("random", robot, seed, times={"solve": [], "step": []})
+    run = Run3D(f"random ({policy})", robot, seed, times={"solve": [], "step": []})
     rng = np.random.default_rng(seed)
     try:
         high = env.action_space.high.astype(float)
+        low = -high.copy()
+        if policy == "forward":
+            low[3] = 0.3 * high[3]
         _, info = env.reset(seed=seed)
         run.episodes = 1
         total = 0
         clear = []
         for _ in range(steps):
             t0 = time.perf_counter()
-            _, _, terminated, truncated, info = env.step(rng.uniform(-high, high))
+            _, _, terminated, truncated, info = env.step(rng.uniform(low, high))
             run.times["step"].append(time.perf_counter() - t0)
             run.times["solve"].append(info["solve_time"])
             run.steps += 1
@@ -197,8 +211,8 @@ def _job(job: tuple) -> Run3D:
     kind, robot, seed, env_kwargs, extra = job
     if kind == "track":
         return _track(robot, seed, env_kwargs, extra)
-    if kind == "random":
-        return _random(robot, seed, env_kwargs, extra)
+    if kind in POLICIES:
+        return _random(robot, seed, env_kwargs, extra, kind)
     raise ValueError(f"unknown job kind {kind!r}")
 
 
@@ -229,14 +243,19 @@ def run_forest3d(
 
     env_kwargs = dict(env_kwargs or {})
     jobs = [("track", r, first_seed + k, env_kwargs, max_steps) for r in robots for k in range(runs)]
-    jobs += [("random", r, first_seed, env_kwargs, random_steps) for r in robots if random_steps > 0]
+    jobs += [(p, r, first_seed, env_kwargs, random_steps) for p in POLICIES for r in robots if random_steps > 0]
     t0 = time.perf_counter()
     results: list[Run3D] = []
     bar = tqdm(total=len(jobs), desc="forest3d", disable=None if progress is None else not progress)
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        for run in pool.map(_job, jobs):
-            results.append(run)
+    if workers == 1:
+        for job in jobs:
+            results.append(_job(job))
             bar.update()
+    else:  # spawned workers: PyBullet and numba's threads do not survive a fork
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for run in pool.map(_job, jobs):
+                results.append(run)
+                bar.update()
     bar.close()
     planar = _planar_solve_times(planar_steps) if planar_steps > 0 else []
     wall = time.perf_counter() - t0
@@ -247,7 +266,7 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tracks = [r for r in results if r.kind == "track"]
-    randoms = [r for r in results if r.kind == "random"]
+    randoms = [r for r in results if r.kind.startswith("random")]
     summary, speed = [], []
     for robot in dict.fromkeys(r.robot for r in tracks):
         rs = [r for r in tracks if r.robot == robot]
@@ -279,6 +298,7 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
                 "solve (ms)": _ms(times["solve"]),
                 "whole step (ms)": _ms(times["step"]),
                 "steps/s (median)": f"{1.0 / np.median(times['step']):.0f}",
+                "steps within 100 ms": f"{np.mean(np.asarray(times['step']) <= 0.1):.1%}",
             }
         )
     if planar:
@@ -291,10 +311,12 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
                 "solve (ms)": _ms(planar),
                 "whole step (ms)": "-",
                 "steps/s (median)": "-",
+                "steps within 100 ms": "-",
             }
         )
     random_rows = [
         {
+            "policy": r.kind.removeprefix("random ").strip("()"),
             "body": r.robot,
             "steps": r.steps,
             "episodes": r.episodes,
@@ -348,6 +370,10 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
             "",
             "## Random policy behind the SafetyFilter",
             "",
+            "Uniform: twists drawn uniformly over the action box (the body mostly jitters near the start). Forward: "
+            "the same with the forward speed drawn in [0.3, 1] v_max, so that the body keeps running into the forest "
+            "and the filter has to correct. Episodes restart on their own (goal or time limit).",
+            "",
             markdown_table(random_rows) if random_rows else "(not run)",
             "",
             "## Speed (median / p99)",
@@ -356,7 +382,9 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
             "",
             "Whole step: the controller's solve and `env.step` (the motion, the contact check, the lidar, the route "
             "reference and the free region). The planar row is the same agent on `SOSNav/Forest-v0` (seed 0) in the "
-            "same run.",
+            "same run. Each worker process keeps one tracker per body across its runs, so each shape of the "
+            "relaxation (number of faces and vertex certificates kept, two stages) is compiled once, on its first use "
+            "(20-600 ms): those first uses are the slow tail.",
             "",
             f"![projections]({figure.name})",
             "",

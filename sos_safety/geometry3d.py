@@ -58,6 +58,16 @@ class Pose3D:
     def __setattr__(self, name, value):
         raise AttributeError("Pose3D is immutable")
 
+    def __getstate__(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.position, self.rotation
+
+    def __setstate__(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        # Unpickled as saved, bit for bit (no second orthonormalization).
+        for name, value in zip(("position", "rotation"), state, strict=True):
+            value = np.array(value, dtype=float)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
     def __eq__(self, other: object) -> bool:
         """The same position and rotation, exactly."""
         if not isinstance(other, Pose3D):

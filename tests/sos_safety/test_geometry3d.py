@@ -348,3 +348,7 @@ def test_pose3d_equality_and_hash():
     assert a != Pose3D(a.position + [0, 0, 1e-12], a.rotation)
     assert Pose3D([0.0, -0.0, 0.0]) == Pose3D() and hash(Pose3D([0.0, -0.0, 0.0])) == hash(Pose3D())
     assert (a == "pose") is False
+    import copy
+    import pickle
+
+    assert pickle.loads(pickle.dumps(a)) == a and copy.deepcopy(a) == a
