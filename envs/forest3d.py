@@ -283,8 +283,7 @@ class Forest3DEnv(gym.Env):
         self._extractor.reset()
         self._reference = LocalReference3D(world.route, lookahead=self.lookahead)
         t0 = time.perf_counter()
-        self._scene.set_robot_pose(self.pose)
-        self._clearance = self._scene.clearance(self.pose)
+        self._clearance = self._scene.clearance(self.pose)  # moves the body there
         t_collision = time.perf_counter() - t0
         self._in_contact = self._clearance <= 0.0
         _, self._progress, _ = self._reference.reference(self.pose.translation, self.pose.rotation)
@@ -343,11 +342,8 @@ class Forest3DEnv(gym.Env):
             t += max(c, CONTACT_TOLERANCE) / speed
             if t >= self.control_dt:
                 break
-            at = start.compose(se3_exp(twist, t))
-            scene.set_robot_pose(at)
-            c = scene.clearance(at)
+            c = scene.clearance(start.compose(se3_exp(twist, t)))  # moves the body there
             lowest = min(lowest, c)
-        scene.set_robot_pose(self.pose)
         self._clearance = scene.clearance(self.pose)
         return min(lowest, self._clearance)
 

@@ -207,6 +207,50 @@ def _planar_solve_times(steps: int) -> list[float]:
     return times
 
 
+def _lidar_backends(seed: int, n_poses: int = 60) -> dict:
+    """Both lidar backends on the same poses along the route of forest ``seed``: their scan times
+    and how far apart their ranges are where both return (PyBullet's ray cast stops up to ~1 mm
+    outside a surface, more on grazing rays)."""
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+    from envs.lidar3d import Lidar3D
+    from sos_safety import Pose3D
+
+    env = gym.make(ENV_ID)
+    try:
+        env.reset(seed=seed)
+        u = env.unwrapped
+        lidars = {
+            b: Lidar3D(
+                u.lidar.n_elevation, u.lidar.n_azimuth, u.lidar.elevation_deg, u.lidar_range, noise=0.0, backend=b
+            )
+            for b in ("analytic", "bullet")
+        }
+        route = u.world.route
+        times: dict[str, list[float]] = {b: [] for b in lidars}
+        diffs = []
+        for s in np.linspace(0.0, route.length, n_poses):
+            pose = Pose3D(route.position(s))
+            scans = {}
+            for b, lidar in lidars.items():
+                t0 = time.perf_counter()
+                scans[b] = lidar.scan(u._scene, pose)
+                times[b].append(time.perf_counter() - t0)
+            both = scans["analytic"].hit & scans["bullet"].hit
+            diffs.append(np.abs(scans["analytic"].ranges[both] - scans["bullet"].ranges[both]))
+        d = np.concatenate(diffs)
+        return {
+            "times": times,
+            "rays": int(sum(len(x) for x in diffs)),
+            "median_diff": float(np.median(d)),
+            "within_1mm": float(np.mean(d <= 1e-3)),
+            "max_diff": float(d.max()),
+        }
+    finally:
+        env.close()
+
+
 def _job(job: tuple) -> Run3D:
     kind, robot, seed, env_kwargs, extra = job
     if kind == "track":
@@ -230,6 +274,7 @@ def run_forest3d(
     first_seed: int = 0,
     random_steps: int = 2000,
     planar_steps: int = 600,
+    lidar_poses: int = 60,
     env_kwargs: dict | None = None,
     max_steps: int | None = None,
     workers: int = 2,
@@ -258,11 +303,12 @@ def run_forest3d(
                 bar.update()
     bar.close()
     planar = _planar_solve_times(planar_steps) if planar_steps > 0 else []
+    backends = _lidar_backends(first_seed) if lidar_poses > 0 else None
     wall = time.perf_counter() - t0
-    return write_report(results, planar, wall, out, name, command, machine())
+    return write_report(results, planar, backends, wall, out, name, command, machine())
 
 
-def write_report(results, planar, wall, out, name, command, machine_line) -> Path:
+def write_report(results, planar, backends, wall, out, name, command, machine_line) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tracks = [r for r in results if r.kind == "track"]
@@ -314,6 +360,15 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
                 "steps within 100 ms": "-",
             }
         )
+    lidar_rows = []
+    if backends is not None:
+        for b, t in backends["times"].items():
+            lidar_rows.append(
+                {
+                    "lidar backend": "closed form (default)" if b == "analytic" else "PyBullet rayTestBatch",
+                    "scan (ms, median / p99)": _ms(t),
+                }
+            )
     random_rows = [
         {
             "policy": r.kind.removeprefix("random ").strip("()"),
@@ -385,6 +440,20 @@ def write_report(results, planar, wall, out, name, command, machine_line) -> Pat
             "same run. Each worker process keeps one tracker per body across its runs, so each shape of the "
             "relaxation (number of faces and vertex certificates kept, two stages) is compiled once, on its first use "
             "(20-600 ms): those first uses are the slow tail.",
+            "",
+            "### The lidar's two backends",
+            "",
+            markdown_table(lidar_rows) if lidar_rows else "(not run)",
+            "",
+            (
+                f"The same {backends['rays']} returns (the default pattern, {len(backends['times']['analytic'])} poses "
+                f"along the route of forest seed {min(r.seed for r in results)}): the ranges differ by "
+                f"{backends['median_diff'] * 1e3:.3f} mm at the median, {backends['within_1mm']:.1%} of them within "
+                f"1 mm, {backends['max_diff'] * 1e3:.1f} mm at most (grazing rays: PyBullet's cast stops up to about "
+                "1 mm outside a surface and can report a ray that passes within 1 mm)."
+            )
+            if backends
+            else "",
             "",
             f"![projections]({figure.name})",
             "",
