@@ -41,8 +41,11 @@ from .world_map3d import WorldMap3D
 
 #: The built-in bodies: a flat box (a quadrotor with its arms) and the ellipsoid of the same extents.
 ROBOTS_3D = {"box": lambda: Box((0.5, 0.5, 0.15)), "ellipsoid": lambda: Ellipsoid((0.25, 0.25, 0.075))}
-#: Faults a kinematic 3D flier can have: the sensor's (the actuation model is planar only).
-FAULTS_3D = ("beam_dropout", "scan_blackout", "spurious_returns", "range_noise", "range_bias")
+#: Faults the 3D env models: range noise and bias (the free region keeps three deviations and
+#: the bias more from every return) and ghost returns (they only shrink the region). Lost beams
+#: and lost scans need a memory of earlier scans (a beam without a return may have missed a
+#: trunk), which the 3D env does not have; the actuation and latency model is planar only.
+FAULTS_3D = ("spurious_returns", "range_noise", "range_bias")
 #: Draws of a world before giving up (each is checked for a route for the configured body).
 MAX_WORLD_DRAWS = 20
 
@@ -119,7 +122,8 @@ class Forest3DEnv(gym.Env):
     ``robot`` (``"box"``, ``"ellipsoid"`` or a 3D shape), ``control_rate`` (Hz), ``v_max``,
     ``omega_max``, ``width``, ``length``, ``height``, ``world_seed``, ``world_options``,
     ``lidar_elevation_beams``, ``lidar_azimuth_beams``, ``lidar_elevation`` (degrees),
-    ``lidar_range``, ``lidar_noise``, ``region_margin`` (m the free region keeps from every
+    ``lidar_range``, ``lidar_noise``, ``lidar_backend`` (``"analytic"``: the exact closed-form cast,
+    or ``"bullet"``: PyBullet's ``rayTestBatch``), ``region_margin`` (m the free region keeps from every
     return, on top of the beam-spacing allowance), ``lookahead`` (m), ``plan_clearance`` (m the
     route keeps), ``goal_tolerance``, ``faults`` (sensor faults only: :data:`FAULTS_3D`),
     ``terminate_on_collision`` and the reward weights.
@@ -188,7 +192,8 @@ class Forest3DEnv(gym.Env):
         if unsupported:
             raise ConfigError(
                 f"Forest3D models the sensor faults {', '.join(FAULTS_3D)}; got {', '.join(unsupported)} "
-                "(latency, actuation and odometry faults are modelled for planar robots only)"
+                "(lost beams and scans need an obstacle memory, which the 3D env does not have yet; latency, "
+                "actuation and odometry faults are modelled for planar robots only)"
             )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             modes = self.metadata["render_modes"]

@@ -68,6 +68,8 @@ def test_bad_options_raise():
         Forest3DEnv(robot="rectangle")
     with pytest.raises(ConfigError, match="command_latency"):
         Forest3DEnv(faults={"command_latency": 0.05})
+    with pytest.raises(ConfigError, match="memory"):
+        Forest3DEnv(faults={"beam_dropout": 0.3})
     with pytest.raises(ConfigError, match="v_max"):
         Forest3DEnv(v_max=-1)
     env = Forest3DEnv(**SHORT)
@@ -155,4 +157,23 @@ def test_random_policy_behind_the_filter_never_touches():
         assert info["certified"] and not info["collision"]
         if terminated or truncated:
             env.reset()
+    env.close()
+
+
+def test_tracker_under_sensor_faults_keeps_clear():
+    """Range noise and bias (covered by the region's margin) and ghost returns (they only shrink
+    the region): still no contact, every command certified."""
+    faults = {"range_noise": 0.01, "range_bias": 0.01, "spurious_returns": 40.0}
+    env = gym.make("SOSNav/Forest3D-v0", faults=faults, **SHORT)
+    agent = SOSTrackerAgent.for_env(env)
+    obs, info = env.reset(seed=3)
+    assert env.unwrapped.effective_margin > env.unwrapped.region_margin + 0.03  # the declared noise is kept
+    for _ in range(400):
+        action, sol = agent.predict(obs, info)
+        assert sol.certified
+        obs, _, terminated, truncated, info = env.step(action)
+        assert not info["collision"]
+        if terminated or truncated:
+            break
+    assert info["collisions"] == 0
     env.close()
