@@ -40,6 +40,7 @@ import numpy as np
 
 from sos_safety import ConfigError
 
+from .options import check_real
 from .world_map3d import WorldMap3D
 
 logger = logging.getLogger(__name__)
@@ -149,17 +150,8 @@ class Forest3D:
 # ----------------------------------------------------------------------------------------------
 # Options
 # ----------------------------------------------------------------------------------------------
-def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    return v
-
-
 def _positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    v = _finite(name, value)
+    v = check_real(name, value)
     if v < 0 or (v == 0 and not allow_zero):
         raise ConfigError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
     return v
@@ -293,7 +285,7 @@ def check_forest3d_options(
     g_r = _positive("gate_trunk_radius", gate_trunk_radius)
     clear = _pair("gate_clear", gate_clear, allow_zero=True)
     margin = _positive("gate_wall_margin", gate_wall_margin)
-    gx = 0.55 * L if gate_x is None else _finite("gate_x", gate_x)
+    gx = 0.55 * L if gate_x is None else check_real("gate_x", gate_x)
     gw = None
     sy = None
     if gate_width is not None:
@@ -312,7 +304,7 @@ def check_forest3d_options(
         if W - 2.0 * margin < gw:
             raise ConfigError(f"a {gw} m slot does not fit {margin} m from both walls of a {W} m wide forest")
         if slot_y is not None:
-            sy = _finite("slot_y", slot_y)
+            sy = check_real("slot_y", slot_y)
             if not (margin + gw / 2 <= sy <= W - margin - gw / 2):
                 raise ConfigError(f"slot_y {slot_y!r} must keep gate_wall_margin {margin} m from both walls")
     return _Options(

@@ -42,6 +42,7 @@ from sos_safety import ConfigError, InputError, Pose3D
 from .fault_injection import corrupt_scan
 from .faults import Faults
 from .lidar import BeamPattern
+from .options import check_real
 from .scene3d import BulletScene3D
 from .world_map3d import WorldMap3D
 
@@ -85,15 +86,6 @@ def _int(name: str, value: object, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
         raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
-
-
-def _real(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    return v
 
 
 # ----------------------------------------------------------------------------------------------
@@ -318,7 +310,7 @@ class Lidar3D(BeamPattern):
         n_el = _int("n_elevation", n_elevation, 1)
         n_az = _int("n_azimuth", n_azimuth, 3)
         try:
-            lo, hi = (_real("elevation", v) for v in elevation)
+            lo, hi = (check_real("elevation", v) for v in elevation)
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"elevation must be (lowest, highest) in degrees, got {elevation!r}") from exc
         if not (-90.0 <= lo <= hi <= 90.0):
@@ -327,14 +319,14 @@ class Lidar3D(BeamPattern):
             )
         if n_el > 1 and lo == hi:
             raise ConfigError(f"{n_el} rings need lowest < highest elevation, got {elevation!r}")
-        rng_max = _real("max_range", max_range)
+        rng_max = check_real("max_range", max_range)
         if rng_max <= 0.0:
             raise ConfigError(f"max_range must be > 0, got {max_range!r}")
-        std = _real("noise", noise)
+        std = check_real("noise", noise)
         if std < 0.0:
             raise ConfigError(f"noise must be >= 0, got {noise!r}")
         try:
-            mnt = np.array([_real("mount", v) for v in mount], dtype=float)
+            mnt = np.array([check_real("mount", v) for v in mount], dtype=float)
         except TypeError as exc:
             raise ConfigError(f"mount must be (x, y, z) in the body frame, got {mount!r}") from exc
         if mnt.shape != (3,):

@@ -5,7 +5,20 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from sos_safety import ConfigError
+
+
+def check_real(name: str, value: Any) -> float:
+    """``value`` as a float if it is a finite real number (a Python or NumPy int or float, not a
+    bool); else :class:`~sos_safety.ConfigError` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ConfigError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite, got {value!r}")
+    return v
 
 
 def check_number(name: str, value: Any, *, allow_zero: bool = False, maximum: float | None = None) -> float:
