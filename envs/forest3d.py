@@ -36,16 +36,20 @@ from .global_planner import NoRouteError
 from .lidar3d import Lidar3D
 from .options import check_number
 from .planner3d import LocalReference3D, Route3D, plan_route3d
+from .point_memory3d import PointMemory3D
 from .scene3d import BulletScene3D
 from .world_map3d import WorldMap3D
 
 #: The built-in bodies: a flat box (a quadrotor with its arms) and the ellipsoid of the same extents.
 ROBOTS_3D = {"box": lambda: Box((0.5, 0.5, 0.15)), "ellipsoid": lambda: Ellipsoid((0.25, 0.25, 0.075))}
 #: Faults the 3D env models: range noise and bias (the free region keeps three deviations and
-#: the bias more from every return) and ghost returns (they only shrink the region). Lost beams
-#: and lost scans need a memory of earlier scans (a beam without a return may have missed a
-#: trunk), which the 3D env does not have; the actuation and latency model is planar only.
-FAULTS_3D = ("spurious_returns", "range_noise", "range_bias")
+#: the bias more from every return), ghost returns (they only shrink the region), lost beams and
+#: lost scans (the region is built from the returns of the last ``memory_age`` seconds,
+#: :mod:`envs.point_memory3d`; a lost first scan stops the body). With lost beams the allowance
+#: for a surface bulging between beams assumes the remembered scans, taken from other poses,
+#: fill the gaps of this one: likely, not certain, as with the planar envs' memory. The
+#: actuation, latency and odometry model is planar only.
+FAULTS_3D = ("beam_dropout", "scan_blackout", "spurious_returns", "range_noise", "range_bias")
 #: Draws of a world before giving up (each is checked for a route for the configured body).
 MAX_WORLD_DRAWS = 20
 
@@ -126,6 +130,8 @@ class Forest3DEnv(gym.Env):
     or ``"bullet"``: PyBullet's ``rayTestBatch``), ``region_margin`` (m the free region keeps from every
     return, on top of the beam-spacing allowance), ``lookahead`` (m), ``plan_clearance`` (m the
     route keeps), ``goal_tolerance``, ``faults`` (sensor faults only: :data:`FAULTS_3D`),
+    ``obstacle_memory`` (build the region from the returns of the last ``memory_age`` seconds
+    too; ``None``: when ``beam_dropout`` or ``scan_blackout`` is declared),
     ``terminate_on_collision`` and the reward weights.
     """
 
@@ -154,6 +160,8 @@ class Forest3DEnv(gym.Env):
         plan_clearance: float = 0.03,
         goal_tolerance: float = 0.3,
         faults: Faults | Mapping | None = None,
+        obstacle_memory: bool | None = None,
+        memory_age: float = 0.5,
         terminate_on_collision: bool = False,
         progress_weight: float = 1.0,
         collision_penalty: float = 10.0,
@@ -192,8 +200,7 @@ class Forest3DEnv(gym.Env):
         if unsupported:
             raise ConfigError(
                 f"Forest3D models the sensor faults {', '.join(FAULTS_3D)}; got {', '.join(unsupported)} "
-                "(lost beams and scans need an obstacle memory, which the 3D env does not have yet; latency, "
-                "actuation and odometry faults are modelled for planar robots only)"
+                "(latency, actuation and odometry faults are modelled for planar robots only)"
             )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             modes = self.metadata["render_modes"]
@@ -220,6 +227,15 @@ class Forest3DEnv(gym.Env):
             lidar_range=self.lidar_range,
             seed_length=min(1.5, 0.5 * self.lidar_range),
             box_margin=max(min(2.0, 0.6 * self.lidar_range - self.robot.radius), 0.1),
+        )
+        # A beam without a return may have missed a trunk: with lost beams or scans declared, the
+        # region is built from the recent returns too (a static world, an exact pose).
+        lossy = f.beam_dropout > 0.0 or f.scan_blackout > 0.0
+        self.obstacle_memory = lossy if obstacle_memory is None else bool(obstacle_memory)
+        self._memory = (
+            PointMemory3D(max_age=check_number("memory_age", memory_age), keep_radius=self.lidar_range + 1.0)
+            if self.obstacle_memory
+            else None
         )
         self._scene = BulletScene3D()
         self._half_extents = 0.5 * (self.robot.support(np.eye(3)) + self.robot.support(-np.eye(3)))
@@ -286,6 +302,8 @@ class Forest3DEnv(gym.Env):
         self.collisions = 0
         self.trajectory = [self.pose.translation.copy()]
         self._extractor.reset()
+        if self._memory is not None:
+            self._memory.reset()
         self._reference = LocalReference3D(world.route, lookahead=self.lookahead)
         t0 = time.perf_counter()
         self._clearance = self._scene.clearance(self.pose)  # moves the body there
@@ -362,7 +380,15 @@ class Forest3DEnv(gym.Env):
         ref_world, progress, mode = self._reference.reference(self.pose.translation, self.pose.rotation)
         reference = ref_world.relative_to(self.pose)
         t2 = time.perf_counter()
-        region = self._extractor.extract(scan.points_body, reference.translation, self.pose, scan.point_spacing)
+        points, spacing = scan.points_body, scan.point_spacing
+        if self._memory is not None:  # this scan as it is, and the remembered returns
+            old, old_spacing = self._memory.query(self.pose)
+            self._memory.add(self.pose.transform(points), spacing, self.time, self.pose.translation)
+            points, spacing = np.vstack([points, old]), np.concatenate([spacing, old_spacing])
+        if len(points) == 0 and self.faults.scan_blackout > 0.0:
+            region = self._extractor.unknown()  # a lost scan and nothing remembered: stop
+        else:
+            region = self._extractor.extract(points, reference.translation, self.pose, spacing)
         t3 = time.perf_counter()
         goal = self.world.goal.relative_to(self.pose)
         obs = np.concatenate(

@@ -441,6 +441,12 @@ class FreeRegionExtractor3D:
         """Forget the last valid region (call at episode start)."""
         self._last_valid = None
 
+    def unknown(self) -> FreeRegion3D:
+        """The documented stop for when nothing is known yet (a lost first scan): status
+        ``"invalid"`` and a region that does not contain the body, so the controller stops."""
+        stop, stop_margin = self._stop
+        return FreeRegion3D(stop, "invalid", 0.0, 0, stop_margin, 0.0)
+
     # ------------------------------------------------------------------------------------------
     def build(
         self, points: np.ndarray, target: np.ndarray, spacing: np.ndarray

@@ -177,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--planar-steps", type=int, default=600, help="planar forest steps for the solve-time comparison (0: skip)"
     )
+    p.add_argument("--no-fault-runs", action="store_true", help="skip the tracking runs under sensor faults")
     p.add_argument("--max-steps", type=int, default=None, help="cap on steps per run")
     p.add_argument("--workers", type=int, default=2, help="parallel runs (default: 2)")
     p.add_argument(
@@ -303,6 +304,7 @@ def _forest3d(args, argv: Sequence[str]) -> int:
             first_seed=args.first_seed,
             random_steps=args.random_steps,
             planar_steps=args.planar_steps,
+            fault_runs=not args.no_fault_runs,
             env_kwargs=env_kwargs,
             max_steps=args.max_steps,
             workers=args.workers,

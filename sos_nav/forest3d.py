@@ -39,6 +39,10 @@ ENV_ID = "SOSNav/Forest3D-v0"
 #: ``[0.3, 1] v_max`` (so that the body keeps running into the forest and the filter must act).
 POLICIES = ("uniform", "forward")
 
+#: The sensor faults of the "faults" tracking runs: half the beams lost, one scan in five lost,
+#: 1 cm of range noise on top of the lidar's and 20 ghost returns a scan.
+FAULT_RUN = {"beam_dropout": 0.5, "scan_blackout": 0.2, "range_noise": 0.01, "spurious_returns": 20.0}
+
 #: One tracker per body and env settings per worker process, kept across its runs as on a robot
 #: that runs for hours: each relaxation's program is compiled once (20-600 ms) on first use.
 _AGENTS: dict[str, object] = {}
@@ -48,7 +52,7 @@ _AGENTS: dict[str, object] = {}
 class Run3D:
     """One tracking or random-policy episode set and what was measured."""
 
-    kind: str  # "track" or "random"
+    kind: str  # "track", "track (faults)", "random (uniform)" or "random (forward)"
     robot: str
     seed: int
     steps: int = 0
@@ -82,7 +86,7 @@ def roll_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.arcsin(np.clip(abs(R[2, 1]), 0.0, 1.0))))
 
 
-def _track(robot: str, seed: int, env_kwargs: dict, max_steps: int | None) -> Run3D:
+def _track(robot: str, seed: int, env_kwargs: dict, max_steps: int | None, kind: str = "track") -> Run3D:
     import gymnasium as gym
 
     import envs  # noqa: F401  (registers the ids)
@@ -91,7 +95,7 @@ def _track(robot: str, seed: int, env_kwargs: dict, max_steps: int | None) -> Ru
     env = gym.make(ENV_ID, robot=robot, **env_kwargs)
     if max_steps is not None:
         env = gym.wrappers.TimeLimit(env.unwrapped, max_steps)
-    run = Run3D("track", robot, seed, times={k: [] for k in ("lidar", "free_region", "solve", "step", "collision")})
+    run = Run3D(kind, robot, seed, times={k: [] for k in ("lidar", "free_region", "solve", "step", "collision")})
     try:
         key = repr((robot, sorted(env_kwargs.items())))
         agent = _AGENTS.get(key)
@@ -253,8 +257,8 @@ def _lidar_backends(seed: int, n_poses: int = 60) -> dict:
 
 def _job(job: tuple) -> Run3D:
     kind, robot, seed, env_kwargs, extra = job
-    if kind == "track":
-        return _track(robot, seed, env_kwargs, extra)
+    if kind.startswith("track"):
+        return _track(robot, seed, env_kwargs, extra, kind)
     if kind in POLICIES:
         return _random(robot, seed, env_kwargs, extra, kind)
     raise ValueError(f"unknown job kind {kind!r}")
@@ -275,6 +279,7 @@ def run_forest3d(
     random_steps: int = 2000,
     planar_steps: int = 600,
     lidar_poses: int = 60,
+    fault_runs: bool = True,
     env_kwargs: dict | None = None,
     max_steps: int | None = None,
     workers: int = 2,
@@ -288,6 +293,9 @@ def run_forest3d(
 
     env_kwargs = dict(env_kwargs or {})
     jobs = [("track", r, first_seed + k, env_kwargs, max_steps) for r in robots for k in range(runs)]
+    if fault_runs:
+        faulty = {**env_kwargs, "faults": FAULT_RUN}
+        jobs += [("track (faults)", r, first_seed + k, faulty, max_steps) for r in robots for k in range(runs)]
     jobs += [(p, r, first_seed, env_kwargs, random_steps) for p in POLICIES for r in robots if random_steps > 0]
     t0 = time.perf_counter()
     results: list[Run3D] = []
@@ -311,17 +319,18 @@ def run_forest3d(
 def write_report(results, planar, backends, wall, out, name, command, machine_line) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    tracks = [r for r in results if r.kind == "track"]
+    tracks = [r for r in results if r.kind.startswith("track")]
     randoms = [r for r in results if r.kind.startswith("random")]
     summary, speed = [], []
-    for robot in dict.fromkeys(r.robot for r in tracks):
-        rs = [r for r in tracks if r.robot == robot]
+    for kind, robot in dict.fromkeys((r.kind, r.robot) for r in tracks):
+        rs = [r for r in tracks if r.robot == robot and r.kind == kind]
         ok = [r for r in rs if r.success]
         statuses = sum((r.statuses for r in rs), Counter())
         steps = sum(r.steps for r in rs)
         summary.append(
             {
                 "body": robot,
+                "sensor faults": "yes" if kind == "track (faults)" else "-",
                 "runs": len(rs),
                 "success": f"{len(ok)}/{len(rs)}",
                 "contacts (true body, whole motion)": sum(r.collisions for r in rs),
@@ -334,6 +343,8 @@ def write_report(results, planar, backends, wall, out, name, command, machine_li
                 "statuses": ", ".join(f"{k} {v}" for k, v in statuses.most_common()),
             }
         )
+        if kind != "track":
+            continue
         times = {k: [t for r in rs for t in r.times[k]] for k in rs[0].times}
         speed.append(
             {
@@ -405,7 +416,7 @@ def write_report(results, planar, backends, wall, out, name, command, machine_li
     ]
     write_csv(out / f"{name}.csv", per_run)
     figure = out / f"{name}.png"
-    _figure([r for r in tracks if hasattr(r, "world")], figure)
+    _figure([r for r in tracks if r.kind == "track" and hasattr(r, "world")], figure)
     text = "\n".join(
         [
             "# Forest3D: the SE(3) controller through 3D forests",
@@ -421,7 +432,10 @@ def write_report(results, planar, backends, wall, out, name, command, machine_li
             "Success: the goal reached with no contact. Contacts: onsets of contact of the true body (the box, or a "
             "hull containing the ellipsoid) on the whole motion of every step (conservative advancement, 1 mm). "
             "Gate roll: the largest tilt of the body's y axis out of the horizontal within 0.3 m of the gate row, "
-            "whose open slot (gate gap in the CSV) is narrower than the body's 0.5 m width.",
+            "whose open slot (gate gap in the CSV) is narrower than the body's 0.5 m width. Sensor faults: "
+            + ", ".join(f"{k} {v:g}" for k, v in FAULT_RUN.items())
+            + " (the region then comes from this scan and the returns of the last 0.5 s; a lost first scan "
+            "stops the body).",
             "",
             "## Random policy behind the SafetyFilter",
             "",

@@ -68,8 +68,10 @@ def test_bad_options_raise():
         Forest3DEnv(robot="rectangle")
     with pytest.raises(ConfigError, match="command_latency"):
         Forest3DEnv(faults={"command_latency": 0.05})
-    with pytest.raises(ConfigError, match="memory"):
-        Forest3DEnv(faults={"beam_dropout": 0.3})
+    with pytest.raises(ConfigError, match="odometry"):
+        Forest3DEnv(faults={"odometry_noise": 0.05})
+    with pytest.raises(ConfigError, match="memory_age"):
+        Forest3DEnv(faults={"beam_dropout": 0.3}, memory_age=0.0)
     with pytest.raises(ConfigError, match="v_max"):
         Forest3DEnv(v_max=-1)
     env = Forest3DEnv(**SHORT)
@@ -176,4 +178,32 @@ def test_tracker_under_sensor_faults_keeps_clear():
         if terminated or truncated:
             break
     assert info["collisions"] == 0
+    env.close()
+
+
+def test_tracker_with_lost_beams_and_scans_keeps_clear():
+    """Half the beams lost and one scan in five: the region comes from the remembered returns
+    too, a lost first scan stops the body (nothing known yet), and nothing is touched."""
+    faults = {"beam_dropout": 0.5, "scan_blackout": 0.2}
+    env = gym.make("SOSNav/Forest3D-v0", faults=faults, **SHORT)
+    u = env.unwrapped
+    assert u.obstacle_memory
+    agent = SOSTrackerAgent.for_env(env)
+    obs, info = env.reset(seed=3)
+    stops = 0
+    for _ in range(500):
+        action, sol = agent.predict(obs, info)
+        assert sol.certified or info["free_region_status"] == "invalid"
+        if info["free_region_status"] == "invalid":
+            stops += 1
+            assert not np.any(action)
+        obs, _, terminated, truncated, info = env.step(action)
+        assert not info["collision"]
+        if terminated or truncated:
+            break
+    assert info["is_success"] and info["collisions"] == 0
+    # a blacked-out first scan: nothing remembered, so the documented stop
+    u.faults = type(u.faults)(scan_blackout=0.999999)
+    _, info = env.reset(seed=4)
+    assert info["free_region_status"] == "invalid" and not certify(u.robot, info["free_region"]).contained
     env.close()

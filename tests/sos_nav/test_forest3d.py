@@ -57,9 +57,10 @@ def test_cli_writes_the_report(tmp_path):
     text = (tmp_path / "forest3d.md").read_text()
     assert "## Random policy behind the SafetyFilter" in text and "planar Forest-v0" in text
     rows = list(csv.DictReader(open(tmp_path / "forest3d.csv")))
-    assert [r["kind"] for r in rows] == ["track", "random (uniform)", "random (forward)"]
-    track = rows[0]
-    assert f"| ellipsoid | 1 | {'1/1' if track['success'] == 'True' else '0/1'} | {track['contacts']} |" in text
+    assert [r["kind"] for r in rows] == ["track", "track (faults)", "random (uniform)", "random (forward)"]
+    for track, faults in zip(rows[:2], ("-", "yes"), strict=True):
+        success = "1/1" if track["success"] == "True" else "0/1"
+        assert f"| ellipsoid | {faults} | 1 | {success} | {track['contacts']} |" in text
     assert (tmp_path / "forest3d.png").stat().st_size > 10_000
 
 
