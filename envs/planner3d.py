@@ -1046,13 +1046,17 @@ class LocalReference3D:
     orientation, so the body turns before it reaches the narrow part. When the body's rotation
     is passed, the reference position (and the progress) does not go past the switch point
     until that rotation is within ``rotation_tolerance`` of the new orientation; without it, the
-    switch counts as done once the progress reaches it.
+    switch counts as done once the progress reaches it. The body counts as having reached the
+    start of a switch within ``switch_reach`` of it: a controller that keeps margins from the
+    obstacles may stop short of a point the route puts at the planner's clearance, and a
+    reference held there in the old orientation would hold it forever.
 
     Args:
         route: the route.
         lookahead: metres ahead of the progress.
         rotation_tolerance: radians.
         search_ahead: metres the progress may advance in one call (default ``max(2 lookahead, 1)``).
+        switch_reach: metres (see above).
     """
 
     def __init__(
@@ -1061,6 +1065,7 @@ class LocalReference3D:
         lookahead: float = 0.6,
         rotation_tolerance: float = math.radians(10.0),
         search_ahead: float | None = None,
+        switch_reach: float = 0.2,
     ) -> None:
         if not isinstance(route, Route3D):
             raise InputError(f"route must be a Route3D, got {type(route).__name__}")
@@ -1073,7 +1078,10 @@ class LocalReference3D:
         idx = [i for i, _ in route.switches]
         self._from = [int(route.modes[i - 1]) for i in idx]
         self._to = [int(route.modes[i]) for i in idx]
-        self._begin = [max(s - self.lookahead, b) for s, b in zip(self._s_sw, route.switch_begin, strict=True)]
+        self.switch_reach = _positive("switch_reach", switch_reach, allow_zero=True)
+        self._begin = [
+            max(s - self.lookahead, b) - self.switch_reach for s, b in zip(self._s_sw, route.switch_begin, strict=True)
+        ]
         self.reset()
 
     def reset(self) -> None:

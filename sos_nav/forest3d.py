@@ -10,7 +10,7 @@ Three parts, in one run:
   narrower than the body's width);
 * **random policy behind the filter**: uniformly random twists through
   :class:`sos_safety.SafetyFilter` for a fixed number of steps (episodes restart on their own):
-  contact onsets and uncertified commands;
+  contact onsets and uncertified motions;
 * **speed**: lidar, free region, solve and whole-step wall times (median, p99), and the planar
   forest's solve times (``SOSNav/Forest-v0`` with the same agent) beside them.
 """
@@ -42,6 +42,11 @@ POLICIES = ("uniform", "forward")
 #: The sensor faults of the "faults" tracking runs: half the beams lost, one scan in five lost,
 #: 1 cm of range noise on top of the lidar's and 20 ghost returns a scan.
 FAULT_RUN = {"beam_dropout": 0.5, "scan_blackout": 0.2, "range_noise": 0.01, "spurious_returns": 20.0}
+#: The gate's slot in the fault runs. The declared noise makes the region keep 3 cm more from
+#: every return and the remembered returns 1.7 cm more again, so the 0.4 m slot leaves the
+#: rolled 0.15 m body about 2 cm a side, too little to be certified through; 0.45 m is still
+#: narrower than the body's 0.5 m width (it must roll).
+FAULT_GATE_WIDTH = 0.45
 
 #: One tracker per body and env settings per worker process, kept across its runs as on a robot
 #: that runs for hours: each relaxation's program is compiled once (20-600 ms) on first use.
@@ -117,7 +122,7 @@ def _track(robot: str, seed: int, env_kwargs: dict, max_steps: int | None, kind:
             t2 = time.perf_counter()
             run.steps += 1
             run.statuses[sol.status] += 1
-            run.uncertified += int(not sol.certified)
+            run.uncertified += int(not sol.certified and bool(np.any(action)))  # a stop is not a motion
             run.region_statuses[info["free_region_status"]] += 1
             run.times["solve"].append(t1 - t0)
             run.times["step"].append(t2 - t0)
@@ -174,7 +179,7 @@ def _random(robot: str, seed: int, env_kwargs: dict, steps: int, policy: str = "
             run.times["solve"].append(info["solve_time"])
             run.steps += 1
             run.statuses[info["filter_status"]] += 1
-            run.uncertified += int(not info["certified"])
+            run.uncertified += int(not info["certified"] and bool(np.any(info["filtered_action"])))
             total += int(info["collision"])
             clear.append(info["clearance"])
             if terminated or truncated:
@@ -294,7 +299,8 @@ def run_forest3d(
     env_kwargs = dict(env_kwargs or {})
     jobs = [("track", r, first_seed + k, env_kwargs, max_steps) for r in robots for k in range(runs)]
     if fault_runs:
-        faulty = {**env_kwargs, "faults": FAULT_RUN}
+        options = {"gate_width": FAULT_GATE_WIDTH, **env_kwargs.get("world_options", {})}
+        faulty = {**env_kwargs, "faults": FAULT_RUN, "world_options": options}
         jobs += [("track (faults)", r, first_seed + k, faulty, max_steps) for r in robots for k in range(runs)]
     jobs += [(p, r, first_seed, env_kwargs, random_steps) for p in POLICIES for r in robots if random_steps > 0]
     t0 = time.perf_counter()
@@ -334,7 +340,7 @@ def write_report(results, planar, backends, wall, out, name, command, machine_li
                 "runs": len(rs),
                 "success": f"{len(ok)}/{len(rs)}",
                 "contacts (true body, whole motion)": sum(r.collisions for r in rs),
-                "uncertified commands": f"{sum(r.uncertified for r in rs)} of {steps}",
+                "uncertified motions": f"{sum(r.uncertified for r in rs)} of {steps}",
                 "RMS route error (m)": f"{np.mean([r.rms_route_error for r in rs]):.3f}",
                 "eta": f"{np.mean([r.eta for r in rs]):.3f}",
                 "min clearance (m)": f"{min(r.min_clearance for r in rs):.3f}",
@@ -387,7 +393,7 @@ def write_report(results, planar, backends, wall, out, name, command, machine_li
             "steps": r.steps,
             "episodes": r.episodes,
             "contact onsets": r.collisions,
-            "uncertified commands": r.uncertified,
+            "uncertified motions": r.uncertified,
             "min clearance (m)": f"{r.min_clearance:.3f}",
             "filter statuses": ", ".join(f"{k} {v}" for k, v in r.statuses.most_common()),
             "filter time (ms, median / p99)": _ms(r.times["solve"]),
@@ -434,8 +440,10 @@ def write_report(results, planar, backends, wall, out, name, command, machine_li
             "Gate roll: the largest tilt of the body's y axis out of the horizontal within 0.3 m of the gate row, "
             "whose open slot (gate gap in the CSV) is narrower than the body's 0.5 m width. Sensor faults: "
             + ", ".join(f"{k} {v:g}" for k, v in FAULT_RUN.items())
-            + " (the region then comes from this scan and the returns of the last 0.5 s; a lost first scan "
-            "stops the body).",
+            + f", the gate's slot {FAULT_GATE_WIDTH:g} m (the region then comes from this scan and the returns of "
+            "the last 0.5 s, and keeps 3 cm more from every return for the declared noise; a lost first scan "
+            "stops the body). Uncertified motions: moving commands the controller's independent check did not "
+            "pass (a stop without a valid region, the documented answer to a lost first scan, is not one).",
             "",
             "## Random policy behind the SafetyFilter",
             "",

@@ -546,7 +546,7 @@ def test_reference_progress_is_monotone_and_does_not_jump_to_a_later_pass():
 
 
 def test_reference_mode_looks_ahead_without_a_rotation():
-    ref = LocalReference3D(hand_route(), lookahead=0.6)
+    ref = LocalReference3D(hand_route(), lookahead=0.6, switch_reach=0.0)
     for x in np.arange(0.0, 2.3, 0.1):
         ref.reference((x, 0, 1))
     assert ref.reference((2.3, 0, 1))[2] == LEVEL  # switch 0.7 m ahead
@@ -560,7 +560,9 @@ def test_reference_mode_looks_ahead_without_a_rotation():
 
 
 def test_reference_holds_at_a_switch_until_the_body_has_rolled():
-    ref = LocalReference3D(hand_route(switch_begin=(0.0, 5.0)), lookahead=0.6, rotation_tolerance=math.radians(10))
+    ref = LocalReference3D(
+        hand_route(switch_begin=(0.0, 5.0)), lookahead=0.6, rotation_tolerance=math.radians(10), switch_reach=0.0
+    )
     I = np.eye(3)
     for x in np.arange(0.0, 2.8, 0.2):
         ref.reference((x, 0, 1), I)
@@ -591,7 +593,7 @@ def test_reference_holds_at_a_switch_until_the_body_has_rolled():
 
 
 def test_reference_beyond_the_goal_is_the_goal():
-    ref = LocalReference3D(hand_route(), lookahead=0.6)
+    ref = LocalReference3D(hand_route(), lookahead=0.6, switch_reach=0.0)
     for x in np.arange(0.0, 8.01, 0.25):
         pose, s, _ = ref.reference((x, 0.0, 1.0))
     np.testing.assert_allclose(pose.position, [8, 0, 1])
@@ -606,7 +608,7 @@ def test_a_body_following_the_reference_rolls_before_the_slot_and_never_collides
     roll angle (a sufficient condition for no contact) stays clear of every obstacle."""
     world = gate_world(0.3, slot_y=2.02)
     route = plan_route3d(world, BODY, (1.0, 2.0, 1.5), (7.0, 3.0, 1.5))
-    ref = LocalReference3D(route, lookahead=0.6)
+    ref = LocalReference3D(route, lookahead=0.6, switch_reach=0.0)
     p, angle, dt = np.array([1.0, 2.0, 1.5]), 0.0, 0.02
     worst, rolled_at = np.inf, None
     for _ in range(3000):
@@ -711,3 +713,18 @@ def test_bad_worlds_shapes_and_points_are_refused():
 def test_rotation_angle_closed_form():
     assert rotation_angle(np.eye(3), roll_rotation(0.7)) == pytest.approx(0.7)
     assert rotation_angle(roll_rotation(-0.2), roll_rotation(0.5)) == pytest.approx(0.7)
+
+
+def test_a_switch_counts_as_reached_within_switch_reach():
+    """A body held 0.15 m short of where a roll may begin (its controller keeps margins the route
+    does not) gets the rolled reference with the default reach, and stays level without it."""
+    route = hand_route(switch_begin=(0.0, 5.0))
+    s_begin = max(route.switch_arclengths[0] - 0.6, route.switch_begin[0])
+    first_to = int(route.modes[route.switches[0][0]])
+    modes = {}
+    for reach in (0.0, 0.2):
+        ref = LocalReference3D(route, lookahead=0.6, switch_reach=reach)
+        for s_body in np.linspace(0.0, s_begin - 0.15, 20):  # the body walks up to 0.15 m short
+            mode = ref.reference(route.position(s_body), np.eye(3))[2]
+        modes[reach] = mode
+    assert modes[0.2] == first_to and modes[0.0] != first_to
