@@ -140,52 +140,77 @@ BATCH_GOAL = 0.1
 
 
 def run_batch(n: int, seed: int, size: int, repeats: int = 15) -> list[dict]:
-    """Per-scenario time of ``solve_batch`` on ``size`` scenarios beside ``size`` single solves of
-    the same scenarios, alternating (batch, singles, batch, ...) ``repeats`` times per group of
-    ``size`` scenarios."""
+    """Per-scenario time of ``solve_batch`` (Solution objects) and of ``solve_batch_arrays``
+    (arrays in and out, the regions stacked inside the timing by ``stack_regions``) on ``size``
+    scenarios beside ``size`` single solves of the same scenarios, alternating (batch, arrays,
+    singles, batch, ...) ``repeats`` times per group of ``size`` scenarios."""
     rows = []
     config = ControllerConfig()
     for name, robot in named_shapes().items():
         cases = scenarios(robot, max(n, size), seed + 1)
         ctrl = SafeTwistController(robot, config)
-        t_batch, t_single, worst = [], [], 0.0
+        t_batch, t_arrays, t_single, worst = [], [], [], 0.0
         groups = [cases[i : i + size] for i in range(0, len(cases) - size + 1, size)]
         for group in groups:
             refs = [c.reference for c in group]
             regions = [c.region for c in group]
+            rows_ref = np.array([r.as_array() for r in refs])
             ctrl.solve_batch(refs, regions)  # warm (not timed)
+            ctrl.solve_batch_arrays(rows_ref, *ctrl.stack_regions(regions))
             for _ in range(repeats):
                 t0 = time.perf_counter()
                 batch = ctrl.solve_batch(refs, regions)
                 t_batch.append((time.perf_counter() - t0) / size)
                 t0 = time.perf_counter()
+                arrays = ctrl.solve_batch_arrays(rows_ref, *ctrl.stack_regions(regions))
+                t_arrays.append((time.perf_counter() - t0) / size)
+                t0 = time.perf_counter()
                 singles = [ctrl.solve(r, g) for r, g in zip(refs, regions, strict=True)]
                 t_single.append((time.perf_counter() - t0) / size)
-            for a, b in zip(batch, singles, strict=True):
-                same = a.status == b.status and a.certified == b.certified
-                worst = max(worst, float(np.abs(a.twist - b.twist).max()), abs(a.cost - b.cost)) if same else np.inf
-        b_us, s_us = 1e6 * float(np.median(t_batch)), 1e6 * float(np.median(t_single))
-        rows.append({"shape": name, "batch_us": b_us, "single_us": s_us, "ratio": b_us / s_us, "worst": worst})
+            for k, (a, b) in enumerate(zip(batch, singles, strict=True)):
+                same = a.status == b.status == arrays.status[k] and a.certified == b.certified == arrays.certified[k]
+                diff = max(
+                    float(np.abs(a.twist - b.twist).max()),
+                    abs(a.cost - b.cost),
+                    float(np.abs(arrays.twist[k] - b.twist).max()),
+                    abs(float(arrays.cost[k]) - b.cost),
+                )
+                worst = max(worst, diff) if same else np.inf
+        b_us, a_us, s_us = (1e6 * float(np.median(t)) for t in (t_batch, t_arrays, t_single))
+        rows.append(
+            {
+                "shape": name,
+                "batch_us": b_us,
+                "arrays_us": a_us,
+                "single_us": s_us,
+                "ratio": b_us / s_us,
+                "arrays_ratio": a_us / s_us,
+                "worst": worst,
+            }
+        )
     return rows
 
 
 def batch_markdown(rows: list[dict], size: int) -> list[str]:
     out = [
         "",
-        f"## Batched solve (`solve_batch`, N = {size}) beside single solves, one run",
+        f"## Batched solve (N = {size}) beside single solves, one run",
         "",
-        "Per-scenario wall time, median over alternating repeats (a batch of N, then the same N one by "
-        "one); `max difference` is the largest |twist| or |cost| difference between the two (statuses must "
-        "match, else inf).",
+        "Per-scenario wall time, median over alternating repeats (a batch of N with `solve_batch`, which "
+        "returns a `Solution` per scenario; the same with `solve_batch_arrays`, arrays in and out, the regions "
+        "stacked by `stack_regions` inside the timing; then the same N one by one); `max difference` is the "
+        "largest |twist| or |cost| difference of either batch from the single solves (statuses and "
+        "certification must match, else inf).",
         "",
-        "| robot | batch us / scenario | single us / scenario | batch / single | goal | max difference |",
-        "|---|---|---|---|---|---|",
+        "| robot | solve_batch us / scenario | solve_batch_arrays us / scenario | single us / scenario "
+        "| solve_batch / single | arrays / single | goal | max difference |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        met = "met" if r["ratio"] <= BATCH_GOAL and r["worst"] <= 1e-9 else "NOT met"
+        met = "met" if r["arrays_ratio"] <= BATCH_GOAL and r["worst"] <= 1e-9 else "NOT met"
         out.append(
-            f"| {r['shape']} | {r['batch_us']:.1f} | {r['single_us']:.1f} | {r['ratio']:.3f} "
-            f"| <= {BATCH_GOAL:g}: {met} | {r['worst']:.2g} |"
+            f"| {r['shape']} | {r['batch_us']:.1f} | {r['arrays_us']:.1f} | {r['single_us']:.1f} | {r['ratio']:.3f} "
+            f"| {r['arrays_ratio']:.3f} | arrays <= {BATCH_GOAL:g}: {met} | {r['worst']:.2g} |"
         )
     return out
 

@@ -10,7 +10,7 @@ safe set.
 
 from .action_filter import ActionCertifier, FilterResult, certify_action
 from .certify import Certificate, certify, certify_screw_motion, certify_twist
-from .controller import ControllerConfig, SafeTwistController, Solution
+from .controller import BatchSolution, ControllerConfig, SafeTwistController, Solution
 from .exceptions import ConfigError, GeometryError, InputError, SOSSafetyError
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, SemialgebraicSet, Shape
 from .geometry3d import Box, Ellipsoid, EllipticCylinder, Polyhedron, Pose3D, SemialgebraicSet3D, Shape3D, prism
@@ -20,6 +20,7 @@ from .polynomials import Polynomial
 
 __all__ = [
     "ActionCertifier",
+    "BatchSolution",
     "Box",
     "Ellipsoid",
     "EllipticCylinder",

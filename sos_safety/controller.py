@@ -289,6 +289,53 @@ class Solution:
         return self.status in ("optimal", "fallback")
 
 
+@dataclass(frozen=True, eq=False)
+class BatchSolution:
+    """What :meth:`SafeTwistController.solve_batch_arrays` returns: ``N`` planar solutions as
+    arrays, entry ``k`` equal to the field of :class:`Solution` for scenario ``k``.
+
+    Attributes:
+        twist: ``(N, 3)`` body twists ``(v_x, v_y, omega_z)``.
+        w: ``(N,)`` screw ``w`` in ``{-1, 0, 1}`` (0 where the robot stops).
+        v_hat: ``(N, 2)``.
+        cost: ``(N,)`` ``J`` at the returned command.
+        certified: ``(N,)`` the independent check passed (for the zero twist: the start is inside).
+        status: ``(N,)`` strings: ``"optimal"``, ``"stopped"`` or ``"unsafe_start"``.
+        margin: ``(N,)`` certification margins, m.
+        solve_time: the batch's wall time divided by ``N``, s.
+    """
+
+    twist: np.ndarray
+    w: np.ndarray
+    v_hat: np.ndarray
+    cost: np.ndarray
+    certified: np.ndarray
+    status: np.ndarray
+    margin: np.ndarray
+    solve_time: float
+
+    def __len__(self) -> int:
+        return len(self.cost)
+
+
+class _BatchCore:
+    """Arrays of the vectorized planar solve (:meth:`SafeTwistController._batch_core`); entries of
+    scenarios that do not move keep the zero twist and NaN costs and margins."""
+
+    def __init__(self, n: int):
+        self.error = False
+        self.branch_costs = np.full((n, 3), np.inf)
+        self.moving = np.zeros(n, dtype=bool)
+        self.rejected = np.zeros(n, dtype=bool)
+        self.check_margin = np.full(n, np.nan)
+        self.w = np.zeros(n, dtype=int)
+        self.v_hat = np.zeros((n, 2))
+        self.twist = np.zeros((n, 3))
+        self.P = np.zeros((n, 2))
+        self.yaw = np.zeros(n)
+        self.cost = np.full(n, np.nan)
+
+
 class SafeTwistController:
     """Certified safe twist for a robot shape inside a convex free region, planar or 3D (chosen
     by the shape's dimension).
@@ -387,13 +434,6 @@ class SafeTwistController:
             extras["rejected_margin"] = cert.margin
             return self._zero(reference, start, "stopped", t0, extras)
         return self._make(w, v, reference, cert, status, t0, extras)
-
-    def _check_commands(self, A: np.ndarray, b: np.ndarray, w: np.ndarray, v: np.ndarray) -> list[Certificate]:
-        """The independent check of planar commands (:func:`sos_safety.certify.certify_screw_motions`:
-        the SE(2) exponential of each twist and the robot's exact geometry, nothing of the solver)."""
-        margins, faces = certify_screw_motions(self.robot, A, b, w, v, self.config.theta, self._substeps)
-        method, res = self._check_method
-        return [Certificate(m >= 0.0, m, f, method, res) for m, f in zip(margins.tolist(), faces.tolist(), strict=True)]
 
     def _solve_spatial(self, reference: Pose3D, region: Polytope, start: Certificate, t0: float) -> Solution:
         try:
@@ -515,67 +555,37 @@ class SafeTwistController:
         """The batched planar solve after validation, given the stacked regions and the start
         certificates (the batched safety filter has them already)."""
         N = len(refs)
-        start_margin = np.array([c.margin for c in starts])
         # (x, y, cos yaw, sin yaw) of every reference in one array: the numbers of
         # Pose2D.translation and .rotation (math.cos, math.sin) without two arrays per reference
         xycs = np.array([(r.x, r.y, math.cos(r.yaw), math.sin(r.yaw)) for r in refs])
-        p_r = xycs[:, :2]
-        vec_R_r = xycs[:, [2, 3, 3, 2]] * np.array([1.0, 1.0, -1.0, 1.0])  # column-major vec R
-        error = False
-        try:
-            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
-        except Exception:  # never let a solver failure escape into the control loop
-            logger.exception("batched solver raised; stopping")
-            error = True
-        out: list[Solution | None] = [None] * N
-        found = []
-        if not error:
-            best = costs.argmin(axis=1)  # first minimum: the tie-breaking of min() in _solve_branch
-            rows = np.arange(N)
-            best_cost = costs[rows, best]
-            ok = np.isfinite(best_cost) & (start_margin >= 0.0)
-            found = np.flatnonzero(ok)
-            w_best = self.branches._w[best]
-            v_best = v[rows, best]
+        core = self._batch_core(A, b, xycs, np.array([c.margin for c in starts]))
         extras = [{} for _ in range(N)]
-        cost_rows = [] if error else costs.tolist()
+        cost_rows = [] if core.error else core.branch_costs.tolist()
         for k in range(N):
             if not starts[k].contained:
                 extras[k] = {"start_margin": starts[k].margin}
-            elif error:
+            elif core.error:
                 extras[k] = {"error": "solver raised"}
             else:
                 extras[k] = {"branch_costs": dict(zip(SCREW_W_VALUES, cost_rows[k], strict=True))}
-        moving = []
-        if len(found):
-            certs = self._check_commands(A[found], b[found], w_best[found], v_best[found])
-            for k, cert in zip(found.tolist(), certs, strict=True):
-                if cert.contained:
-                    moving.append((k, cert))
-                else:
-                    logger.warning("command failed the independent check (margin %.3g m); stopping", cert.margin)
-                    extras[k]["rejected_margin"] = cert.margin
-        if moving:
-            # The returned commands, all at once: what _make computes one by one.
-            idx = np.array([k for k, _ in moving])
-            w_m, v_m = w_best[idx], v_best[idx]
-            cfg = self.config
-            twist = cfg.omega_max * np.concatenate([v_m, w_m[:, None]], axis=1)
-            P = (self.branches._M_end_stack[best[idx]] @ v_m[:, :, None])[:, :, 0]
-            yaw = w_m * cfg.theta
-            poses = [Pose2D(x, y, a) for (x, y), a in zip(P.tolist(), yaw.tolist(), strict=True)]
-            cost = self._pose_costs(P, yaw, p_r[idx], vec_R_r[idx])
-            for j, (k, cert) in enumerate(moving):
+        for k in np.flatnonzero(core.rejected).tolist():
+            extras[k]["rejected_margin"] = float(core.check_margin[k])
+        out: list[Solution | None] = [None] * N
+        idx = np.flatnonzero(core.moving)
+        if len(idx):
+            poses = [Pose2D(x, y, a) for (x, y), a in zip(core.P[idx].tolist(), core.yaw[idx].tolist(), strict=True)]
+            costs, margins, ws = core.cost[idx].tolist(), core.check_margin[idx].tolist(), core.w[idx].tolist()
+            for j, k in enumerate(idx.tolist()):
                 out[k] = Solution(
-                    twist=twist[j],
+                    twist=core.twist[k],
                     pose=poses[j],
-                    cost=cost[j],
+                    cost=costs[j],
                     certified=True,
                     status="optimal",
                     solve_time=0.0,
-                    w=int(w_m[j]),
-                    v_hat=v_m[j],
-                    margin=cert.margin,
+                    w=ws[j],
+                    v_hat=core.v_hat[k],
+                    margin=margins[j],
                     method=self.method,
                     extras=extras[k],
                 )
@@ -588,13 +598,126 @@ class SafeTwistController:
             object.__setattr__(sol, "solve_time", per)  # frozen dataclass: set once, before it is returned
         return out
 
-    def _pose_costs(self, P: np.ndarray, yaw: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray) -> list[float]:
+    def _batch_core(self, A: np.ndarray, b: np.ndarray, xycs: np.ndarray, start_margin: np.ndarray) -> _BatchCore:
+        """The vectorized planar solve of ``N`` stacked scenarios: the branch programs, the best
+        branch per scenario (the first minimum: the tie-breaking of ``min()`` in
+        :meth:`_solve_branch`), the independent check of every command, and the reached poses,
+        twists and costs of those that pass. ``xycs (N, 4)``: ``(x, y, cos yaw, sin yaw)`` of
+        the references; ``start_margin (N,)``: the start certificates' margins."""
+        N = len(xycs)
+        p_r = xycs[:, :2]
+        vec_R_r = xycs[:, [2, 3, 3, 2]] * np.array([1.0, 1.0, -1.0, 1.0])  # column-major vec R
+        core = _BatchCore(N)
+        try:
+            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
+        except Exception:  # never let a solver failure escape into the control loop
+            logger.exception("batched solver raised; stopping")
+            core.error = True
+            return core
+        rows = np.arange(N)
+        best = costs.argmin(axis=1)
+        core.branch_costs = costs
+        found = np.flatnonzero(np.isfinite(costs[rows, best]) & (start_margin >= 0.0))
+        if not len(found):
+            return core
+        w_f, v_f = self.branches._w[best[found]], v[found, best[found]]
+        margins, _ = certify_screw_motions(self.robot, A[found], b[found], w_f, v_f, self.config.theta, self._substeps)
+        core.check_margin[found] = margins
+        passed = margins >= 0.0
+        for m in margins[~passed].tolist():
+            logger.warning("command failed the independent check (margin %.3g m); stopping", m)
+        core.rejected[found[~passed]] = True
+        idx = found[passed]
+        if not len(idx):
+            return core
+        w_m, v_m = w_f[passed], v_f[passed]
+        cfg = self.config
+        core.moving[idx] = True
+        core.w[idx] = w_m
+        core.v_hat[idx] = v_m
+        core.twist[idx] = cfg.omega_max * np.concatenate([v_m, w_m[:, None]], axis=1)
+        core.P[idx] = (self.branches._M_end_stack[best[idx]] @ v_m[:, :, None])[:, :, 0]
+        core.yaw[idx] = w_m * cfg.theta
+        core.cost[idx] = self._pose_costs(core.P[idx], core.yaw[idx], p_r[idx], vec_R_r[idx])
+        return core
+
+    def solve_batch_arrays(self, references: np.ndarray, A: np.ndarray, b: np.ndarray) -> BatchSolution:
+        """:meth:`solve_batch` on arrays, with the results as arrays: no object per scenario.
+
+        For sweeps and vectorized training where the regions are arrays already. ``references``
+        ``(N, 3)`` rows ``(x, y, yaw)``; ``A (N, m, 2)`` and ``b (N, m)`` the regions (a region
+        with fewer faces repeats one of its rows; :meth:`stack_regions` builds them from
+        :class:`Polytope` objects). Rows are normalized as :class:`Polytope` does. Each entry of
+        the returned :class:`BatchSolution` equals the field of :meth:`solve` on the same
+        scenario (twist, ``w``, ``v_hat``, cost, status, certified, margin; tested to 1e-9);
+        planar robots with the ``"branch"`` method only.
+
+        Raises:
+            InputError: shapes that do not match, NaN or inf, a zero row of ``A``.
+            ConfigError: a 3D robot or the ``"moment"`` method.
+        """
+        t0 = time.perf_counter()
+        if self.dim != 2 or self.method != "branch":
+            raise ConfigError('solve_batch_arrays is for planar robots with method "branch" (or "auto")')
+        try:
+            refs = np.asarray(references, dtype=float)
+            A = np.asarray(A, dtype=float)
+            b = np.asarray(b, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError("references, A and b must be numeric arrays") from exc
+        if refs.ndim != 2 or refs.shape[1] != 3:
+            raise InputError(f"references must have shape (N, 3), rows (x, y, yaw), got {refs.shape}")
+        N = len(refs)
+        if A.ndim != 3 or A.shape[0] != N or A.shape[2] != 2 or b.shape != A.shape[:2] or A.shape[1] == 0:
+            raise InputError(f"A must have shape (N, m, 2) and b (N, m) with N = {N}, got {A.shape} and {b.shape}")
+        if not (np.all(np.isfinite(refs)) and np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise InputError("references, A and b must be finite (no NaN or inf)")
+        norms = np.hypot(A[..., 0], A[..., 1])
+        if np.any(norms == 0.0):
+            raise InputError("A has a zero row: every face needs a normal")
+        A, b = A / norms[..., None], b / norms
+        eye = np.broadcast_to(np.eye(2), (N, 1, 2, 2))
+        start_margin = planar_slacks(self.robot, A, b, eye, np.zeros((N, 1, 2)))[:, 0].min(axis=1)
+        xycs = np.column_stack([refs[:, :2], np.cos(refs[:, 2]), np.sin(refs[:, 2])])
+        core = self._batch_core(A, b, xycs, start_margin)
+        started = start_margin >= 0.0
+        moving = core.moving
+        # The zero twist where nothing moves: the reached pose is the start (cost to the reference).
+        p_r = xycs[:, :2]
+        vec_R_r = xycs[:, [2, 3, 3, 2]] * np.array([1.0, 1.0, -1.0, 1.0])
+        cost = np.where(moving, core.cost, self._pose_costs(np.zeros((N, 2)), np.zeros(N), p_r, vec_R_r))
+        status = np.where(moving, "optimal", np.where(started, "stopped", "unsafe_start"))
+        return BatchSolution(
+            twist=core.twist,
+            w=core.w,
+            v_hat=core.v_hat,
+            cost=cost,
+            certified=moving | started,
+            status=status,
+            margin=np.where(moving, core.check_margin, start_margin),
+            solve_time=(time.perf_counter() - t0) / max(N, 1),
+        )
+
+    @staticmethod
+    def stack_regions(regions) -> tuple[np.ndarray, np.ndarray]:
+        """``A (N, m, 2)`` and ``b (N, m)`` of planar regions for :meth:`solve_batch_arrays`,
+        padded to the largest face count by repeating each region's last face (which changes
+        neither the region nor any check)."""
+        regions = list(regions)
+        for k, region in enumerate(regions):
+            if not isinstance(region, Polytope) or region.dim != 2:
+                raise InputError(f"regions[{k}] must be a planar sos_safety.Polytope, got {region!r}")
+        if not regions:
+            raise InputError("stack_regions needs at least one region")
+        return SafeTwistController._stack_regions(regions)
+
+    def _pose_costs(self, P: np.ndarray, yaw: np.ndarray, p_r: np.ndarray, vec_R_r: np.ndarray) -> np.ndarray:
         """``J`` of reached planar poses ``(P, yaw)`` against references, as :meth:`_pose_cost`."""
         c, s = np.cos(yaw), np.sin(yaw)
         e_p = P - p_r
         e_R = np.stack([c, s, -s, c], axis=1) - vec_R_r  # column-major vec R
         cfg = self.config
-        return (((e_p @ cfg.Q_p) * e_p).sum(axis=1) + ((e_R @ cfg.Q_R) * e_R).sum(axis=1)).tolist()
+        return ((e_p @ cfg.Q_p) * e_p).sum(axis=1) + ((e_R @ cfg.Q_R) * e_R).sum(axis=1)
 
     # ------------------------------------------------------------------------------------------
     def _solve_branch(self, reference, region):

@@ -496,3 +496,44 @@ def test_vector_filter_with_disabled_autoreset_resets_only_the_masked_envs():
     # env 0 restarted at the room's centre (its proposal passes); env 1 still at the wall
     assert info["filter_status"][0] == "passed" and info["filter_interventions"][0] == 0
     assert info["filter_status"][1] != "passed" and info["filter_interventions"][1] == before[1] + 1
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(SHAPES), st.sampled_from(sorted(CONFIGS)), st.integers(1, 70))
+def test_solve_batch_arrays_equals_single_solves(seed, name, config, n):
+    """The arrays API (stacked regions in, arrays out) against :meth:`solve` on each scenario;
+    rows given unnormalized (scaled by random factors) are normalized as Polytope does."""
+    ctrl = controller(name, config)
+    rng = np.random.default_rng(seed)
+    refs, regions = random_batch(ctrl.robot, rng, n)
+    A, b = SafeTwistController.stack_regions(regions)
+    scale = rng.uniform(0.5, 3.0, size=b.shape)
+    ref_rows = np.array([r.as_array() for r in refs])
+    out = ctrl.solve_batch_arrays(ref_rows, A * scale[..., None], b * scale)
+    assert len(out) == n and out.solve_time > 0
+    for k, (ref, region) in enumerate(zip(refs, regions, strict=True)):
+        sol = ctrl.solve(ref, region)
+        assert out.status[k] == sol.status and bool(out.certified[k]) == sol.certified
+        assert int(out.w[k]) == sol.w
+        np.testing.assert_allclose(out.twist[k], sol.twist, rtol=0, atol=EQ)
+        np.testing.assert_allclose(out.v_hat[k], sol.v_hat, rtol=0, atol=EQ)
+        assert abs(out.cost[k] - sol.cost) <= EQ * max(1.0, abs(sol.cost))
+        assert abs(out.margin[k] - sol.margin) <= EQ
+
+
+def test_solve_batch_arrays_validates_its_input():
+    ctrl = controller("rectangle", "paper")
+    A, b = SafeTwistController.stack_regions([Polytope(np.array([[1.0, 0], [0, 1], [-1, 0], [0, -1]]), np.ones(4))])
+    refs = np.zeros((1, 3))
+    with pytest.raises(InputError, match=r"\(N, 3\)"):
+        ctrl.solve_batch_arrays(np.zeros((1, 2)), A, b)
+    with pytest.raises(InputError, match="shape"):
+        ctrl.solve_batch_arrays(refs, A[:, :, :1], b)
+    with pytest.raises(InputError, match="finite"):
+        ctrl.solve_batch_arrays(refs, A, b * np.nan)
+    with pytest.raises(InputError, match="zero row"):
+        ctrl.solve_batch_arrays(refs, A * 0.0, b)
+    with pytest.raises(InputError, match="Polytope"):
+        SafeTwistController.stack_regions([A])
+    with pytest.raises(ConfigError, match="planar"):
+        SafeTwistController(ctrl.robot, ControllerConfig(method="moment")).solve_batch_arrays(refs, A, b)
