@@ -30,7 +30,7 @@ from .lidar import Lidar, LidarScan
 from .local_planner import LocalPlanner
 from .movers import MoverBodies, Movers, polygon_circle_distance
 from .obstacle_memory import FusedPoints, ObstacleMemory
-from .options import check_number
+from .options import check_action, check_number
 from .raycast import AnalyticLidar
 from .rendering import TopDownRenderer
 from .robots import footprint_polygon, inscribed_radius, make_robot
@@ -630,11 +630,7 @@ class PlanarNavEnv(gym.Env):
         """Validate ``action`` and execute it; returns the pose before and the executed motion."""
         if self.world is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.asarray(action, dtype=float).reshape(-1)
-        if a.shape != (3,):
-            raise InputError(f"action must be a body twist (vx, vy, wz) of shape (3,), got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise InputError(f"action contains NaN or inf: {a}")
+        a = check_action(action, 3, "(vx, vy, wz)")
         # Documented clipping rule: each component is clipped to the action box independently.
         a = np.clip(a, self.action_space.low, self.action_space.high)
         self.twist = a

@@ -34,7 +34,7 @@ from .forest3d_world import GateSlot, generate_forest3d
 from .free_region3d import FreeRegionExtractor3D
 from .global_planner import NoRouteError
 from .lidar3d import Lidar3D
-from .options import check_number
+from .options import check_action, check_number
 from .planner3d import LocalReference3D, Route3D, plan_route3d
 from .point_memory3d import PointMemory3D
 from .scene3d import BulletScene3D
@@ -316,11 +316,7 @@ class Forest3DEnv(gym.Env):
     def step(self, action):
         if self.world is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.asarray(action, dtype=float).reshape(-1)
-        if a.shape != (6,):
-            raise InputError(f"action must be a body twist (omega, v) of shape (6,), got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise InputError(f"action contains NaN or inf: {a}")
+        a = check_action(action, 6, "(omega, v)")
         a = np.clip(a, self.action_space.low, self.action_space.high)
         self.twist = a
         start = self.pose

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from sos_safety import ConfigError
+from sos_safety import ConfigError, InputError
 
 
 def check_real(name: str, value: Any) -> float:
@@ -29,3 +29,14 @@ def check_number(name: str, value: Any, *, allow_zero: bool = False, maximum: fl
         bound = (">= 0" if allow_zero else "> 0") + (f" and <= {maximum:g}" if maximum is not None else "")
         raise ConfigError(f"{name} must be a finite number {bound}, got {value!r}")
     return float(value)
+
+
+def check_action(action: Any, size: int, names: str) -> np.ndarray:
+    """``action`` as a float64 vector of ``size`` finite numbers; else
+    :class:`~sos_safety.InputError` naming the expected twist (``names``, e.g. ``"(vx, vy, wz)"``)."""
+    a = np.asarray(action, dtype=float).reshape(-1)
+    if a.shape != (size,):
+        raise InputError(f"action must be a body twist {names} of shape ({size},), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"action contains NaN or inf: {a}")
+    return a

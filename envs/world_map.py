@@ -20,14 +20,16 @@ import numpy as np
 from sos_safety import GeometryError
 
 
-def _rows(name: str, value, cols: int) -> np.ndarray:
+def obstacle_rows(owner: str, name: str, value, cols: int) -> np.ndarray:
+    """``value`` as a fresh ``(n, cols)`` float array of finite obstacle rows (``None`` or empty:
+    no rows); :class:`~sos_safety.GeometryError` naming ``owner`` and ``name`` otherwise."""
     arr = np.asarray(value if value is not None else np.zeros((0, cols)), dtype=float)
     if arr.size == 0:
         return np.zeros((0, cols))
     if arr.ndim != 2 or arr.shape[1] != cols:
-        raise GeometryError(f"WorldMap {name} must have shape (n, {cols}), got {arr.shape}")
+        raise GeometryError(f"{owner} {name} must have shape (n, {cols}), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise GeometryError(f"WorldMap {name} contains NaN or inf")
+        raise GeometryError(f"{owner} {name} contains NaN or inf")
     return arr.copy()
 
 
@@ -50,8 +52,8 @@ class WorldMap:
         if len(b) != 4 or not all(np.isfinite(b)) or b[1] <= b[0] or b[3] <= b[2]:
             raise GeometryError(f"WorldMap bounds must be (x_min, x_max, y_min, y_max) with min < max, got {b}")
         object.__setattr__(self, "bounds", b)
-        circles = _rows("circles", self.circles, 3)
-        boxes = _rows("boxes", self.boxes, 5)
+        circles = obstacle_rows("WorldMap", "circles", self.circles, 3)
+        boxes = obstacle_rows("WorldMap", "boxes", self.boxes, 5)
         if np.any(circles[:, 2] <= 0):
             raise GeometryError("WorldMap circle radii must be positive")
         if np.any(boxes[:, 2:4] <= 0):

@@ -21,16 +21,7 @@ import numpy as np
 
 from sos_safety import GeometryError
 
-
-def _rows(name: str, value, cols: int) -> np.ndarray:
-    arr = np.asarray(value if value is not None else np.zeros((0, cols)), dtype=float)
-    if arr.size == 0:
-        return np.zeros((0, cols))
-    if arr.ndim != 2 or arr.shape[1] != cols:
-        raise GeometryError(f"WorldMap3D {name} must have shape (n, {cols}), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise GeometryError(f"WorldMap3D {name} contains NaN or inf")
-    return arr.copy()
+from .world_map import obstacle_rows
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,8 +45,8 @@ class WorldMap3D:
             raise GeometryError(f"WorldMap3D bounds must be [[x0, y0, z0], [x1, y1, z1]], got {self.bounds!r}") from exc
         if not np.all(np.isfinite(bounds)) or np.any(bounds[1] <= bounds[0]):
             raise GeometryError(f"WorldMap3D bounds must be finite with lower < upper corner, got {bounds.tolist()}")
-        cylinders = _rows("cylinders", self.cylinders, 5)
-        spheres = _rows("spheres", self.spheres, 4)
+        cylinders = obstacle_rows("WorldMap3D", "cylinders", self.cylinders, 5)
+        spheres = obstacle_rows("WorldMap3D", "spheres", self.spheres, 4)
         if np.any(cylinders[:, 2] <= 0) or np.any(cylinders[:, 4] <= cylinders[:, 3]):
             raise GeometryError("WorldMap3D cylinders need radius > 0 and z_max > z_min")
         if np.any(spheres[:, 3] <= 0):
