@@ -67,6 +67,27 @@ _WARNED_FAST_MOVERS: set[type] = set()
 Segment = tuple[np.ndarray, float]
 
 
+def reward_weights(progress_weight: float, collision_penalty: float, time_penalty: float, goal_bonus: float) -> dict:
+    """The validated weights of the sos-nav reward (every env's ``## Rewards``)."""
+    return {
+        "progress": check_number("progress_weight", progress_weight, allow_zero=True),
+        "collision": check_number("collision_penalty", collision_penalty, allow_zero=True),
+        "time": check_number("time_penalty", time_penalty, allow_zero=True),
+        "goal": check_number("goal_bonus", goal_bonus, allow_zero=True),
+    }
+
+
+def reward_terms(weights: dict, advance: float, onset: bool, dt: float, reached: bool) -> dict:
+    """``progress_weight * advance - collision_penalty * onset - time_penalty * dt + goal_bonus * reached``,
+    term by term (``info["reward_terms"]``)."""
+    return {
+        "progress": weights["progress"] * advance,
+        "collision": -weights["collision"] * float(onset),
+        "time": -weights["time"] * dt,
+        "goal": weights["goal"] * float(reached),
+    }
+
+
 @dataclasses.dataclass(frozen=True)
 class ContactCheck:
     """How one control step's motion met the world (the true world, not the robot's belief).
@@ -216,12 +237,7 @@ class PlanarNavEnv(gym.Env):
         self.goal_tolerance = check_number("goal_tolerance", goal_tolerance)
         self.goal_yaw_tolerance = check_number("goal_yaw_tolerance", goal_yaw_tolerance)
         self.terminate_on_collision = bool(terminate_on_collision)
-        self.reward_weights = {
-            "progress": check_number("progress_weight", progress_weight, allow_zero=True),
-            "collision": check_number("collision_penalty", collision_penalty, allow_zero=True),
-            "time": check_number("time_penalty", time_penalty, allow_zero=True),
-            "goal": check_number("goal_bonus", goal_bonus, allow_zero=True),
-        }
+        self.reward_weights = reward_weights(progress_weight, collision_penalty, time_penalty, goal_bonus)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(
                 f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}"
@@ -668,13 +684,7 @@ class PlanarNavEnv(gym.Env):
 
         progress = self._planner.progress(self.pose.translation)
         reached = self._goal_reached()
-        w = self.reward_weights
-        terms = {
-            "progress": w["progress"] * (progress - self._progress),
-            "collision": -w["collision"] * float(onset),
-            "time": -w["time"] * self.control_dt,
-            "goal": w["goal"] * float(reached),
-        }
+        terms = reward_terms(self.reward_weights, progress - self._progress, onset, self.control_dt, reached)
         self._progress = progress
         return {
             "contact": contact,

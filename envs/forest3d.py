@@ -28,7 +28,7 @@ from gymnasium import spaces
 
 from sos_safety import Box, ConfigError, Ellipsoid, InputError, Pose3D, Shape, se3_exp
 
-from .base import CONTACT_TOLERANCE, StageTimings
+from .base import CONTACT_TOLERANCE, StageTimings, reward_terms, reward_weights
 from .faults import Faults
 from .forest3d_world import GateSlot, generate_forest3d
 from .free_region3d import FreeRegionExtractor3D
@@ -189,12 +189,7 @@ class Forest3DEnv(gym.Env):
         self.plan_clearance = check_number("plan_clearance", plan_clearance, allow_zero=True)
         self.goal_tolerance = check_number("goal_tolerance", goal_tolerance)
         self.terminate_on_collision = bool(terminate_on_collision)
-        self.reward_weights = {
-            "progress": check_number("progress_weight", progress_weight, allow_zero=True),
-            "collision": check_number("collision_penalty", collision_penalty, allow_zero=True),
-            "time": check_number("time_penalty", time_penalty, allow_zero=True),
-            "goal": check_number("goal_bonus", goal_bonus, allow_zero=True),
-        }
+        self.reward_weights = reward_weights(progress_weight, collision_penalty, time_penalty, goal_bonus)
         self.faults = Faults.coerce(faults)
         unsupported = [f for f in self.faults.active if f not in FAULTS_3D]
         if unsupported:
@@ -309,9 +304,10 @@ class Forest3DEnv(gym.Env):
         self._clearance = self._scene.clearance(self.pose)  # moves the body there
         t_collision = time.perf_counter() - t0
         self._in_contact = self._clearance <= 0.0
-        _, self._progress, _ = self._reference.reference(self.pose.translation, self.pose.rotation)
+        ref = self._planned_reference()
+        self._progress = ref[1]
         terms = dict.fromkeys(("progress", "collision", "time", "goal"), 0.0)
-        return self._observe(self._clearance, False, terms, t_collision)
+        return self._observe(self._clearance, False, terms, t_collision, ref)
 
     def step(self, action):
         if self.world is None:
@@ -331,17 +327,12 @@ class Forest3DEnv(gym.Env):
         onset = touching and not self._in_contact
         self._in_contact = self._clearance <= 0.0
         self.collisions += int(onset)
-        _, progress, _ = self._reference.reference(self.pose.translation, self.pose.rotation)
+        ref = self._planned_reference()
+        progress = ref[1]
         reached = self._goal_reached()
-        w = self.reward_weights
-        terms = {
-            "progress": w["progress"] * (progress - self._progress),
-            "collision": -w["collision"] * float(onset),
-            "time": -w["time"] * self.control_dt,
-            "goal": w["goal"] * float(reached),
-        }
+        terms = reward_terms(self.reward_weights, progress - self._progress, onset, self.control_dt, reached)
         self._progress = progress
-        obs, info = self._observe(lowest, onset, terms, t_collision)
+        obs, info = self._observe(lowest, onset, terms, t_collision, ref)
         terminated = reached or (self.terminate_on_collision and onset)
         return obs, float(sum(terms.values())), terminated, False, info
 
@@ -369,11 +360,18 @@ class Forest3DEnv(gym.Env):
     def _goal_reached(self) -> bool:
         return bool(np.linalg.norm(self.world.goal.translation - self.pose.translation) <= self.goal_tolerance)
 
-    def _observe(self, clearance: float, onset: bool, terms: dict, t_collision: float):
+    def _planned_reference(self) -> tuple[Pose3D, float, int, float]:
+        """The route's reference for the pose now (world frame), the progress, the mode, and the
+        seconds it took (once per step: the reward and the observation share it)."""
+        t0 = time.perf_counter()
+        ref_world, progress, mode = self._reference.reference(self.pose.translation, self.pose.rotation)
+        return ref_world, progress, mode, time.perf_counter() - t0
+
+    def _observe(self, clearance: float, onset: bool, terms: dict, t_collision: float, ref: tuple):
+        ref_world, progress, mode, t_planning = ref
         t0 = time.perf_counter()
         scan = self.lidar.scan(self._scene, self.pose, self.np_random, self.faults)
         t1 = time.perf_counter()
-        ref_world, progress, mode = self._reference.reference(self.pose.translation, self.pose.rotation)
         reference = ref_world.relative_to(self.pose)
         t2 = time.perf_counter()
         points, spacing = scan.points_body, scan.point_spacing
@@ -414,7 +412,9 @@ class Forest3DEnv(gym.Env):
             "distance_to_goal": float(np.linalg.norm(self.world.goal.translation - self.pose.translation)),
             "route": np.array(self.world.route.points),  # a copy: infos must not share mutable data
             "reward_terms": terms,
-            "timings": StageTimings(lidar=t1 - t0, planning=t2 - t1, free_region=t3 - t2, collision=t_collision),
+            "timings": StageTimings(
+                lidar=t1 - t0, planning=t_planning + (t2 - t1), free_region=t3 - t2, collision=t_collision
+            ),
             "is_success": self._goal_reached(),
         }
         return obs, info
