@@ -35,7 +35,9 @@ Rays that start inside a shape are ill-defined in Bullet (from a trunk's centre 
 trunk; from elsewhere inside, range 0); here they return 0.
 
 Batched use: :func:`cast_rays` takes ``W`` origins and padded obstacle arrays ``(W, N, .)``
-with masks, so the scans of ``W`` worlds are one numpy call.
+with masks, so the rays of ``W`` worlds are one numpy call (every ray against every obstacle);
+:func:`cast_batch` casts the evenly spaced beams of ``W`` lidars in one compiled pass that
+tests each disk only on the beams that can reach it, with the same arithmetic per pair.
 """
 
 from __future__ import annotations
@@ -43,9 +45,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from sos_safety import InputError, Pose2D
+from sos_safety.qp2d import RO1, RO2, RO3, W2, _njit
 
 from .lidar import BeamPattern, LidarScan
 from .scene import OBSTACLE_HEIGHT, TRUNK_HEIGHT
@@ -108,54 +112,97 @@ def _ray_boxes(O: np.ndarray, D: np.ndarray, Bx: np.ndarray, valid: np.ndarray) 
     return t.min(axis=2) if t.shape[2] else np.full(t.shape[:2], np.inf)
 
 
-def _ray_disks_by_beam(O: np.ndarray, D: np.ndarray, C: np.ndarray, valid: np.ndarray, beams: tuple) -> np.ndarray:
-    """:func:`_ray_disks` for evenly spaced beams, evaluated only on the beams that can reach each
-    disk: seen from the origin at distance ``s`` a disk of radius ``r`` spans the bearings within
-    ``asin(r / s)`` of its centre's, widened by one beam each side (the beam directions carry
-    ~1e-16 rad of rounding). Every (ray, disk) pair that is evaluated uses :func:`_ray_disks`'
-    arithmetic term by term, so the minimum is the same to the bit.
+_I1 = numba.types.Array(numba.int64, 1, "C", readonly=True)
 
-    ``beams = (yaw, angle0, spacing, n, full)``: ``(W,)`` headings, the first beam's body angle,
-    the spacing, the beam count and whether the beams close the circle.
-    """
-    yaw, angle0, spacing, n, full = beams
-    W = len(O)
-    T = np.full((W, n), np.inf)
-    w_idx, j_idx = np.nonzero(valid)
-    if not len(w_idx):
-        return T
-    c = C[w_idx, j_idx]
-    mx, my = O[w_idx, 0] - c[:, 0], O[w_idx, 1] - c[:, 1]
-    q = mx * mx + my * my - c[:, 2] * c[:, 2]
-    dist = np.hypot(mx, my)
-    half = np.arcsin(np.clip(c[:, 2] / np.maximum(dist, 1e-300), 0.0, 1.0))
-    rel = np.mod(np.arctan2(-my, -mx) - yaw[w_idx] + np.pi, 2 * np.pi) - np.pi - angle0
-    if not full:  # the bearing's other turns: a disk behind may reach both ends of a wide view
-        pair = np.tile(np.arange(len(w_idx)), 3)
-        w_idx, mx, my, q, half = w_idx[pair], mx[pair], my[pair], q[pair], half[pair]
-        rel = np.concatenate([rel - 2 * np.pi, rel, rel + 2 * np.pi])
-    lo = np.floor((rel - half) / spacing).astype(int) - 1
-    count = np.ceil((rel + half) / spacing).astype(int) + 1 - lo + 1
-    every = (q <= 0.0) | (count >= n)  # origin inside, or the disk fills the view
-    lo = np.where(every, 0, lo)
-    count = np.where(every, n, count)
-    rep = np.repeat(np.arange(len(w_idx)), count)
-    k = lo[rep] + np.arange(len(rep)) - np.repeat(np.cumsum(count) - count, count)
-    if full:
-        k = np.mod(k, n)
-    else:
-        keep = (k >= 0) & (k < n)
-        rep, k = rep[keep], k[keep]
-    wr = w_idx[rep]
-    b = D[wr, k, 0] * mx[rep] + D[wr, k, 1] * my[rep]
-    disc = b * b - q[rep]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = q[rep] / (np.sqrt(disc) - b)
-    inside = q[rep] <= 0.0
-    t = np.where(inside, 0.0, t)
-    t = np.where(inside | ((disc >= 0.0) & (b < 0.0)), t, np.inf)
-    np.minimum.at(T, (wr, k), t)
-    return T
+
+@_njit(
+    numba.void(RO2, RO3, RO1, numba.float64, numba.float64, numba.boolean, numba.float64, RO2, _I1, RO2, RO2, _I1, W2)
+)
+def _cast_kernel(O, D, yaw, angle0, spacing, full, max_range, disks, disk_start, boxes, box_cs, box_start, T):
+    """:func:`cast_rays` for ``W`` worlds of evenly spaced beams in one compiled loop: ``T (W, B)``
+    the nearest entries (``inf`` without a hit). World ``w``'s disks are rows
+    ``disk_start[w]:disk_start[w + 1]`` of ``disks``, its boxes likewise (``box_cs``: their yaws'
+    cosines and sines, from numpy as :func:`_ray_boxes` takes them). Each evaluated (ray,
+    obstacle) pair uses :func:`_ray_disks`' and :func:`_ray_boxes`' operations in their order, so
+    the ranges equal theirs bit for bit. A disk is evaluated only on the beams that can reach it:
+    seen from the origin at distance ``s`` a disk of radius ``r`` spans the bearings within
+    ``asin(r / s)`` of its centre's, widened by one beam each side (the beam directions carry
+    ~1e-16 rad of rounding; ``yaw (W,)`` the headings, ``angle0`` the first beam's body angle,
+    ``full`` whether the beams close the circle, else each bearing's other turns are tried too:
+    a disk behind may reach both ends of a wide view). Boxes are evaluated on every beam."""
+    W, n = T.shape
+    two_pi = 2.0 * math.pi
+    for w in range(W):
+        ox, oy = O[w, 0], O[w, 1]
+        for j in range(n):
+            T[w, j] = math.inf
+        for k in range(disk_start[w], disk_start[w + 1]):
+            cx, cy, r = disks[k, 0], disks[k, 1], disks[k, 2]
+            mx, my = ox - cx, oy - cy
+            dist = math.hypot(mx, my)
+            if dist - r > max_range:  # out of reach (as _nearby_disks)
+                continue
+            q = mx * mx + my * my - r * r
+            half = math.asin(min(max(r / max(dist, 1e-300), 0.0), 1.0))
+            x = math.atan2(-my, -mx) - yaw[w] + math.pi
+            rel = x - two_pi * math.floor(x / two_pi) - math.pi - angle0
+            for shift in (-two_pi, 0.0, two_pi):
+                if full and shift != 0.0:
+                    continue
+                c = rel + shift
+                lo = int(math.floor((c - half) / spacing)) - 1
+                count = int(math.ceil((c + half) / spacing)) + 1 - lo + 1
+                if q <= 0.0 or count >= n:  # origin inside, or the disk fills the view
+                    lo, count = 0, n
+                for i in range(count):
+                    b = lo + i
+                    if full:
+                        b %= n
+                    elif b < 0 or b >= n:
+                        continue
+                    bb = D[w, b, 0] * mx + D[w, b, 1] * my
+                    disc = bb * bb - q
+                    if q <= 0.0:
+                        t = 0.0
+                    elif disc >= 0.0 and bb < 0.0:
+                        t = q / (math.sqrt(disc) - bb)
+                    else:
+                        continue
+                    if t < T[w, b]:
+                        T[w, b] = t
+        for k in range(box_start[w], box_start[w + 1]):
+            bx, by, hx, hy = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+            c, s = box_cs[k, 0], box_cs[k, 1]
+            rx, ry = ox - bx, oy - by
+            px, py = rx * c + ry * s, -rx * s + ry * c
+            gx = max(abs(px) - hx, 0.0)
+            gy = max(abs(py) - hy, 0.0)
+            if math.hypot(gx, gy) > max_range + 1e-6:  # out of reach (as _nearby_boxes)
+                continue
+            for b in range(n):
+                d0, d1 = D[w, b, 0], D[w, b, 1]
+                near, far = -math.inf, math.inf
+                for axis in range(2):
+                    if axis == 0:
+                        o, d, h = px, d0 * c + d1 * s, hx
+                    else:
+                        o, d, h = py, -d0 * s + d1 * c, hy
+                    if d == 0.0:  # parallel to the slab: inside it for all t, or never
+                        if abs(o) <= h:
+                            lo_t, hi_t = -math.inf, math.inf
+                        else:
+                            lo_t, hi_t = math.inf, -math.inf
+                    else:
+                        t1, t2 = (-h - o) / d, (h - o) / d
+                        lo_t, hi_t = min(t1, t2), max(t1, t2)
+                    if axis == 0:
+                        near, far = lo_t, hi_t
+                    else:
+                        near, far = max(near, lo_t), min(far, hi_t)
+                if near <= far and far >= 0.0:
+                    t = max(near, 0.0)
+                    if t < T[w, b]:
+                        T[w, b] = t
 
 
 def cast_rays(
@@ -166,7 +213,6 @@ def cast_rays(
     disk_valid: np.ndarray,
     boxes: np.ndarray,
     box_valid: np.ndarray,
-    beams: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cast ``B`` planar rays from each of ``W`` origins against padded obstacle sets.
 
@@ -177,8 +223,6 @@ def cast_rays(
         disks: ``(W, N, 3)`` rows ``(x, y, r)`` (the sections at the lidar height).
         disk_valid: ``(W, N)`` bool, which rows are real (padding is ignored).
         boxes: ``(W, M, 5)`` rows ``(x, y, hx, hy, yaw)``; ``box_valid``: ``(W, M)``.
-        beams: for evenly spaced beams, ``(yaw (W,), angle0, spacing, n, full)``: disks are then
-            tested only on the beams that can reach them (the same result, far fewer pairs).
 
     Returns:
         ``ranges`` ``(W, B)`` (``R`` where nothing is hit within ``R``) and ``hit`` ``(W, B)``.
@@ -189,7 +233,7 @@ def cast_rays(
         raise InputError(f"origins must be (W, 2) and directions (W, B, 2), got {O.shape} and {D.shape}")
     near_disks = _nearby_disks(O, disks, disk_valid, max_range)
     t = np.minimum(
-        _ray_disks(O, D, *near_disks) if beams is None else _ray_disks_by_beam(O, D, *near_disks, beams),
+        _ray_disks(O, D, *near_disks),
         _ray_boxes(O, D, *_nearby_boxes(O, boxes, box_valid, max_range)),
     )
     hit = t <= max_range
@@ -310,13 +354,31 @@ def cast_batch(lidars: Sequence[AnalyticLidar], poses: Sequence[Pose2D]) -> tupl
         raise InputError("cast_batch needs lidars with the same beam count and range")
     O = np.array([[po.x, po.y] for po in poses])
     D = np.stack([li.ray_directions(po) for li, po in zip(lidars, poses, strict=True)])
-    disks, disk_valid = _pad([li.disks for li in lidars], 3)
-    boxes, box_valid = _pad([li.boxes for li in lidars], 5)
-    beams = None
-    if all(li.fov == first.fov for li in lidars[1:]):
-        yaw = np.array([po.yaw for po in poses])
-        beams = (yaw, float(first.angles[0]), first.beam_spacing, first.n_beams, math.isclose(first.fov, 2 * math.pi))
-    return cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid, beams)
+    if any(li.fov != first.fov for li in lidars[1:]):
+        disks, disk_valid = _pad([li.disks for li in lidars], 3)
+        boxes, box_valid = _pad([li.boxes for li in lidars], 5)
+        return cast_rays(O, D, first.max_range, disks, disk_valid, boxes, box_valid)
+    # One compiled pass over every world: the obstacles of all worlds stacked, each world's
+    # rows from its start offset (no padding).
+    disks = [li.disks for li in lidars]
+    boxes = [li.boxes for li in lidars]
+    disk_start = np.zeros(len(lidars) + 1, dtype=np.int64)
+    box_start = np.zeros(len(lidars) + 1, dtype=np.int64)
+    np.cumsum([len(d) for d in disks], out=disk_start[1:])
+    np.cumsum([len(b) for b in boxes], out=box_start[1:])
+    all_disks = np.concatenate(disks) if disk_start[-1] else np.zeros((0, 3))
+    all_boxes = np.concatenate(boxes) if box_start[-1] else np.zeros((0, 5))
+    box_cs = np.column_stack([np.cos(all_boxes[:, 4]), np.sin(all_boxes[:, 4])])
+    T = np.empty((len(lidars), first.n_beams))
+    full = math.isclose(first.fov, 2 * math.pi)
+    yaw = np.array([po.yaw for po in poses])
+    _cast_kernel(
+        O, D, yaw, float(first.angles[0]), float(first.beam_spacing), full, float(first.max_range),
+        np.ascontiguousarray(all_disks, dtype=float), disk_start, np.ascontiguousarray(all_boxes, dtype=float),
+        box_cs, box_start, T,
+    )  # fmt: skip
+    hit = T <= first.max_range
+    return np.where(hit, T, first.max_range), hit
 
 
 def scan_batch(

@@ -66,8 +66,8 @@ def _actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
     return a
 
 
-def _compare(env_id: str, n: int, seed: int, steps: int, **kwargs):
-    vec = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
+def _compare(env_id: str, n: int, seed: int, steps: int, workers: int = 1, **kwargs):
+    vec = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", workers=workers, **kwargs)
     physics = kwargs.pop("physics", "analytic")
     singles = [gym.make(env_id, physics=physics, **kwargs) for _ in range(n)]
     ends = 0
@@ -159,6 +159,53 @@ def test_batched_fusion_with_lost_scans_low_scan_rate_and_no_memory(monkeypatch)
     _compare("SOSNav/Forest-v0", 2, 4, 30, faults=faults, obstacle_memory=False, **SMALL_FOREST)
 
 
+def test_worker_processes_equal_the_single_envs():
+    """Worlds stepped in worker processes (``workers=3``: this process and two workers, shares
+    of 2, 2 and 1 worlds) equal the single envs, autoresets, movers and faults included."""
+    kw = dict(SMALL_FOREST, movers=1, faults={"beam_dropout": 0.2, "twist_error": 0.05})
+    assert _compare("SOSNav/Forest-v0", 5, 11, 60, workers=3, max_episode_steps=20, terminate_on_collision=True, **kw)
+
+
+def test_worker_processes_reach_every_world_and_raise_their_errors():
+    vec = gym.make_vec(
+        "SOSNav/LTurn-v0", num_envs=3, vectorization_mode="vector_entry_point", workers=2, render_mode="rgb_array"
+    )
+    one = gym.make_vec("SOSNav/LTurn-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    try:
+        assert len(vec.envs) == 2  # this process's share
+        obs, _ = vec.reset(seed=4)
+        obs1, _ = one.reset(seed=4)
+        np.testing.assert_array_equal(obs, obs1)
+        assert len(vec.get_attr("robot")) == 3 and vec.get_attr("steps") == (0, 0, 0)
+        frames = vec.render()
+        assert len(frames) == 3 and all(f.ndim == 3 for f in frames)
+        for _ in range(3):
+            vec.step(np.full((3, 3), 0.1))
+            one.step(np.full((3, 3), 0.1))
+        mask = np.array([False, False, True])  # a world of the worker's share alone
+        obs, infos = vec.reset(seed=[None, None, 9], options={"reset_mask": mask})
+        obs1, infos1 = one.reset(seed=[None, None, 9], options={"reset_mask": mask})
+        np.testing.assert_array_equal(obs, obs1)
+        np.testing.assert_array_equal(infos["_pose"], mask)
+        assert vec.call("steps") == one.call("steps") == (3, 3, 0)
+        bad = np.zeros((3, 3))
+        bad[2, 0] = np.inf
+        with pytest.raises(InputError, match=r"worlds \[2\] contain NaN"):
+            vec.step(bad)
+        assert vec.get_attr("steps") == (3, 3, 0)  # no world moved
+        with pytest.raises(AttributeError):
+            vec.get_attr("no_such_attribute")
+        assert vec.get_attr("steps") == (3, 3, 0)  # the pipes stay in step after an error
+    finally:
+        vec.close()
+        one.close()
+    with pytest.raises(ConfigError, match="workers"):
+        gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=3)
+    with pytest.raises(ConfigError, match="start_method"):
+        gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=2,
+                     start_method="teleport")  # fmt: skip
+
+
 def test_bullet_physics_vector_env():
     vec = gym.make_vec("SOSNav/LTurn-v0", num_envs=2, vectorization_mode="vector_entry_point", physics="bullet")
     try:
@@ -185,9 +232,12 @@ def test_analytic_is_the_default_backend():
 def test_bad_kwargs_raise_the_single_envs_errors(kwargs):
     with pytest.raises(Exception) as single:
         gym.make("SOSNav/Forest-v0", **kwargs)
-    with pytest.raises(type(single.value)) as vector:
-        gym.make_vec("SOSNav/Forest-v0", num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
-    assert str(vector.value) == str(single.value)
+    for workers in (1, 2):  # raised in this process, or in a worker and re-raised here
+        with pytest.raises(type(single.value)) as vector:
+            gym.make_vec(
+                "SOSNav/Forest-v0", num_envs=2, vectorization_mode="vector_entry_point", workers=workers, **kwargs
+            )
+        assert str(vector.value) == str(single.value)
 
 
 def test_bad_vector_arguments():
