@@ -1,12 +1,61 @@
-"""Polylines in the plane, with their segment data computed once."""
+"""Polylines in the plane, with their segment data computed once.
+
+The per-call work (the projection of a point, the test whether points come near the path) is
+compiled (:func:`_project`, :func:`_near`): the local planner asks it several times per step for
+every world, and on a path of a few segments numpy's per-call cost was most of the time. The
+kernels do numpy's elementwise operations of the earlier code in its order, so the results are
+the same floats.
+"""
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from sos_safety import GeometryError
+from sos_safety.qp2d import RO1, RO2, _njit
+
+_F8 = numba.float64
+
+
+@_njit(numba.types.UniTuple(_F8, 2)(_F8, _F8, RO2, RO2, RO1, RO1, RO1))
+def _project(px, py, a, ab, L2, cum, seg):
+    """``(s, distance)`` of the point of the polyline (segments ``a + t ab``) nearest to ``(px, py)``;
+    the first segment of the smallest distance."""
+    best, k_best, t_best = math.inf, 0, 0.0
+    for k in range(a.shape[0]):
+        rx, ry = px - a[k, 0], py - a[k, 1]
+        t = min(max((rx * ab[k, 0] + ry * ab[k, 1]) / L2[k], 0.0), 1.0)
+        dx, dy = rx - t * ab[k, 0], ry - t * ab[k, 1]
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best, k_best, t_best = d2, k, t
+    return cum[k_best] + t_best * seg[k_best], math.sqrt(best)
+
+
+@_njit(numba.boolean(RO2, _F8, numba.int64, _F8, RO2, RO2, RO1, RO1))
+def _near(points, radius, k0, t0, a, ab, L2, last):
+    """Some point lies within ``radius`` of segments ``k0..`` (the first from ``t = t0`` on):
+    points outside the bounding box of that part grown by the radius are skipped first."""
+    lo_x, lo_y, hi_x, hi_y = last[0], last[1], last[0], last[1]
+    for k in range(k0, a.shape[0]):
+        lo_x, hi_x = min(lo_x, a[k, 0]), max(hi_x, a[k, 0])
+        lo_y, hi_y = min(lo_y, a[k, 1]), max(hi_y, a[k, 1])
+    lo_x, lo_y, hi_x, hi_y = lo_x - radius, lo_y - radius, hi_x + radius, hi_y + radius
+    r2 = radius * radius
+    for i in range(points.shape[0]):
+        px, py = points[i, 0], points[i, 1]
+        if not (px >= lo_x and px <= hi_x and py >= lo_y and py <= hi_y):
+            continue
+        for k in range(k0, a.shape[0]):
+            rx, ry = px - a[k, 0], py - a[k, 1]
+            t = min(max((rx * ab[k, 0] + ry * ab[k, 1]) / L2[k], t0 if k == k0 else 0.0), 1.0)
+            dx, dy = rx - t * ab[k, 0], ry - t * ab[k, 1]
+            if dx * dx + dy * dy < r2:
+                return True
+    return False
 
 
 class Polyline:
@@ -18,8 +67,8 @@ class Polyline:
         P = np.asarray(points, dtype=float)
         if P.ndim != 2 or P.shape[1] != 2 or len(P) < 2 or not np.all(np.isfinite(P)):
             raise GeometryError(f"a polyline needs finite points of shape (K >= 2, 2), got {P.shape}")
-        self.points = P
-        self._a = P[:-1]
+        self.points = np.ascontiguousarray(P)
+        self._a = np.ascontiguousarray(P[:-1])
         self._ab = P[1:] - P[:-1]
         self._L2 = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-18)
         self._seg = np.sqrt(self._L2)
@@ -31,11 +80,7 @@ class Polyline:
 
     def project(self, point: np.ndarray) -> tuple[float, float]:
         """``(s, distance)`` of the point of the polyline nearest to ``point``."""
-        rx, ry = point[0] - self._a[:, 0], point[1] - self._a[:, 1]
-        t = np.minimum(np.maximum((rx * self._ab[:, 0] + ry * self._ab[:, 1]) / self._L2, 0.0), 1.0)
-        d2 = (rx - t * self._ab[:, 0]) ** 2 + (ry - t * self._ab[:, 1]) ** 2
-        k = int(np.argmin(d2))
-        return float(self._cum[k] + t[k] * self._seg[k]), math.sqrt(d2[k])
+        return _project(float(point[0]), float(point[1]), self._a, self._ab, self._L2, self._cum, self._seg)
 
     def project_many(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`project` for many points ``(T, 2)`` at once: arrays ``s`` and ``distance``."""
@@ -69,18 +114,6 @@ class Polyline:
         if len(points) == 0:
             return False
         k = self.segment_at(s_from)
-        a, ab, L2 = self._a[k:], self._ab[k:], self._L2[k:]
-        t_min = np.zeros(len(a))
-        t_min[0] = min(max((s_from - self._cum[k]) / self._seg[k], 0.0), 1.0)
-        # Points outside the bounding box of that part, grown by the radius, cannot be near it.
-        lo = np.minimum(a.min(axis=0), self.points[-1]) - radius
-        hi = np.maximum(a.max(axis=0), self.points[-1]) + radius
-        points = points[
-            (points[:, 0] >= lo[0]) & (points[:, 0] <= hi[0]) & (points[:, 1] >= lo[1]) & (points[:, 1] <= hi[1])
-        ]
-        if len(points) == 0:
-            return False
-        rx = points[:, :1] - a[:, 0]  # (N, K), components kept apart: cheaper than (N, K, 2)
-        ry = points[:, 1:] - a[:, 1]
-        t = np.minimum(np.maximum((rx * ab[:, 0] + ry * ab[:, 1]) / L2, t_min), 1.0)
-        return bool(np.any((rx - t * ab[:, 0]) ** 2 + (ry - t * ab[:, 1]) ** 2 < radius * radius))
+        t0 = min(max((s_from - self._cum[k]) / self._seg[k], 0.0), 1.0)
+        P = np.ascontiguousarray(points, dtype=float).reshape(-1, 2)
+        return bool(_near(P, float(radius), k, float(t0), self._a, self._ab, self._L2, self.points[-1]))
