@@ -145,11 +145,15 @@ def _time_vector(vec, state, n_steps: int) -> tuple[float, dict]:
     return time.perf_counter() - t0, stages
 
 
-def bench_vector(env_id: str, num_envs: int, vector_steps: int, single_steps: int, blocks: int, seed: int) -> list:
+def bench_vector(
+    env_id: str, num_envs: int, vector_steps: int, single_steps: int, blocks: int, seed: int, workers: int = 1
+) -> list:
     """Aggregate steps/s of the vector env (``num_envs`` worlds) against the single PyBullet env
     (and the single closed-form one), in alternating blocks of one process run; medians of the
     blocks. The stage columns are per world-step, from ``info["timings"]`` (the vector env's
-    batched lidar cast, clearance and obstacle-memory fusion and query are in the ``rest`` column)."""
+    batched lidar cast, clearance and obstacle-memory fusion and query are in the ``rest`` column).
+    ``workers > 1`` adds the vector env stepping its worlds in that many processes (``workers=``),
+    whose stage columns are the processes' time per world-step, spent side by side."""
     kinds = {
         "single, PyBullet": gym.make(env_id),
         "single, analytic": gym.make(env_id, physics="analytic"),
@@ -157,6 +161,10 @@ def bench_vector(env_id: str, num_envs: int, vector_steps: int, single_steps: in
             env_id, num_envs=num_envs, vectorization_mode="vector_entry_point"
         ),
     }
+    if workers > 1:  # the same worlds over this process and workers - 1 others (one per core)
+        kinds[f"vector N={num_envs}, analytic, {workers} processes"] = gym.make_vec(
+            env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", workers=workers
+        )
     try:
         states = {name: {"last": env.reset(seed=seed)} for name, env in kinds.items()}
         rates: dict[str, list[float]] = {name: [] for name in kinds}
@@ -184,7 +192,8 @@ def bench_vector(env_id: str, num_envs: int, vector_steps: int, single_steps: in
                     "x single PyBullet": f"{rate / base:.2f}",
                     "ms per world-step": f"{1e3 / rate:.3f}",
                     **{f"{k} ms": f"{1e3 * v:.3f}" for k, v in st.items() if k != "wall"},
-                    "rest ms": f"{1e3 * (st['wall'] - accounted):.3f}",
+                    # Several processes: the stages ran side by side, their sum is not wall time.
+                    "rest ms": "-" if name.endswith("processes") else f"{1e3 * (st['wall'] - accounted):.3f}",
                 }
             )
         return rows

@@ -58,15 +58,21 @@ def _filtered_block(env, state: dict, n_steps: int, vector: bool) -> tuple[float
     return wall, n_steps * (env.num_envs if vector else 1), projected, uncertified
 
 
-def bench_filtered(num_envs: int, vector_steps: int, blocks: int, seed: int) -> list[dict]:
-    """The single filtered PyBullet env against the batched filter on the vector env."""
+def bench_filtered(num_envs: int, vector_steps: int, blocks: int, seed: int, workers: int = 1) -> list[dict]:
+    """The single filtered PyBullet env against the batched filter on the vector env (and on the
+    vector env stepping its worlds in ``workers`` processes, the filter in this one)."""
+
+    def vector(w: int) -> VectorSafetyFilter:
+        return VectorSafetyFilter(
+            gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", workers=w)
+        )
+
     kinds = {
         "single, PyBullet, SafetyFilter": (SafetyFilter(gym.make(ENV_ID)), False),
-        f"vector N={num_envs}, VectorSafetyFilter": (
-            VectorSafetyFilter(gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")),
-            True,
-        ),
+        f"vector N={num_envs}, VectorSafetyFilter": (vector(1), True),
     }
+    if workers > 1:
+        kinds[f"vector N={num_envs}, {workers} processes, VectorSafetyFilter"] = (vector(workers), True)
     single_steps = max(1, num_envs * vector_steps // 4)
     try:
         states = {name: {"last": env.reset(seed=seed)} for name, (env, _) in kinds.items()}
@@ -106,16 +112,18 @@ def main(argv: list[str] | None = None) -> str:
     parser.add_argument("--scenarios", type=int, default=200, help="solver scenarios per shape")
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=2, help="processes of the multi-process vector rows")
     parser.add_argument("--out", default="results")
     args = parser.parse_args(argv)
-    if min(args.num_envs, args.vector_steps, args.blocks, args.scenarios, args.batch) < 1:
-        parser.error("--num-envs, --vector-steps, --blocks, --scenarios and --batch must be positive")
+    if min(args.num_envs, args.vector_steps, args.blocks, args.scenarios, args.batch, args.workers) < 1:
+        parser.error("--num-envs, --vector-steps, --blocks, --scenarios, --batch and --workers must be positive")
 
     t0 = time.perf_counter()
     bare = bench_vector(
-        ENV_ID, args.num_envs, args.vector_steps, args.num_envs * args.vector_steps // 4, args.blocks, args.seed
-    )
-    filtered = bench_filtered(args.num_envs, args.vector_steps, args.blocks, args.seed)
+        ENV_ID, args.num_envs, args.vector_steps, args.num_envs * args.vector_steps // 4, args.blocks, args.seed,
+        args.workers,
+    )  # fmt: skip
+    filtered = bench_filtered(args.num_envs, args.vector_steps, args.blocks, args.seed, args.workers)
     solver_rows, machine_line = run(args.scenarios, args.seed)
     batch_rows = run_batch(args.scenarios, args.seed, args.batch)
     spatial_rows = run_spatial(args.scenarios, args.seed)
@@ -130,7 +138,10 @@ def main(argv: list[str] | None = None) -> str:
             f"## The forest vector env, N = {args.num_envs}, scripted actions",
             "",
             f"Alternating blocks ({args.blocks}) of {args.vector_steps} vector steps and "
-            f"{args.num_envs * args.vector_steps // 4} single steps; medians of the blocks.",
+            f"{args.num_envs * args.vector_steps // 4} single steps; medians of the blocks. The single envs "
+            f"run in one process; the `{args.workers} processes` rows step the same worlds over this process and "
+            f"{args.workers - 1} worker process(es) (`workers={args.workers}`), one per core of this machine, "
+            "their stage columns being each process's time per world-step, spent side by side.",
             "",
             markdown_table(bare),
             "",

@@ -54,6 +54,7 @@ def run_arm(job: dict) -> dict:
         max_minutes=job["max_minutes"],
         n_envs=job["n_envs"],
         vec_env=job["vec_env"],
+        workers=job.get("workers", 1),
         seed=job["seed"],
         progress=job["progress"],
         out_dir=job["out_dir"],
@@ -195,6 +196,9 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> list[dict]:
         help="how the worlds are stepped: SB3's DummyVecEnv / SubprocVecEnv of single PyBullet envs, or the "
         "batched sos-nav vector env with the batched safety filter (vector)",
     )
+    parser.add_argument(
+        "--workers", type=int, default=1, help="processes stepping the worlds of --vec-env vector (one per core)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--eval-seed", type=int, default=10_000, help="first evaluation forest seed")
@@ -209,6 +213,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     if args.timesteps < 1 or args.n_envs < 1 or args.eval_episodes < 1:
         parser.error("--timesteps, --n-envs and --eval-episodes must be positive")
+    if args.workers != 1 and (args.vec_env != "vector" or not 1 <= args.workers <= args.n_envs):
+        parser.error("--workers needs --vec-env vector and 1 <= --workers <= --n-envs")
 
     hyperparameters = {}
     for item in args.hp:
@@ -239,6 +245,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> list[dict]:
             "max_minutes": args.max_minutes,
             "n_envs": args.n_envs,
             "vec_env": args.vec_env,
+            "workers": args.workers,
             "seed": args.seed,
             "eval_episodes": args.eval_episodes,
             "eval_seed": args.eval_seed,
@@ -259,7 +266,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> list[dict]:
         f"Task: `{task.env_id}`, {task.length:g} m x {task.width:g} m, density {task.density[0]:g} -> "
         f"{task.density[1]:g} trees/m^2, {task.control_rate:g} Hz, at most {task.max_episode_steps} steps, "
         f"goal tolerance {task.goal_tolerance:g} m (any heading), a contact ends the episode; "
-        f"{args.n_envs} envs ({args.vec_env}), seed {args.seed}; evaluation seeds "
+        f"{args.n_envs} envs ({args.vec_env}{f', {args.workers} processes' if args.workers > 1 else ''}), "
+        f"seed {args.seed}; evaluation seeds "
         f"{args.eval_seed}..{args.eval_seed + args.eval_episodes - 1}."
     )
     report = _markdown(args.algo, rows, command, task_text)

@@ -62,14 +62,19 @@ def _make_env_fn(task: ForestTask, filtered: bool):
     return make
 
 
-def make_training_env(task: ForestTask, filtered: bool, n_envs: int = 1, seed: int = 0, vec_env: str = "dummy"):
+def make_training_env(
+    task: ForestTask, filtered: bool, n_envs: int = 1, seed: int = 0, vec_env: str = "dummy", workers: int = 1
+):
     """``n_envs`` training worlds as an SB3 ``VecEnv`` with episode statistics: ``make_vec_env``
     over :func:`agents.rl.env.make_task_env` (each env inside a ``Monitor``), or for ``"vector"``
-    the batched vector env behind :class:`agents.rl.vector.SB3VectorEnv` and a ``VecMonitor``."""
+    the batched vector env (its worlds stepped in ``workers`` processes) behind
+    :class:`agents.rl.vector.SB3VectorEnv` and a ``VecMonitor``."""
     if vec_env not in VEC_ENVS:
         raise ConfigError(f"vec_env must be one of {list(VEC_ENVS)}, got {vec_env!r}")
+    if workers != 1 and vec_env != "vector":
+        raise ConfigError(f'workers is for vec_env="vector" (the batched env), got vec_env={vec_env!r}')
     if vec_env == "vector":
-        env = SB3VectorEnv(make_task_vector_env(task, filtered, n_envs))
+        env = SB3VectorEnv(make_task_vector_env(task, filtered, n_envs, workers=workers))
         env.seed(seed)
         return VecMonitor(env)
     cls, kwargs = (SubprocVecEnv, {"start_method": "spawn"}) if vec_env == "subproc" else (DummyVecEnv, None)
@@ -94,6 +99,7 @@ def train(
     max_minutes: float | None = None,
     n_envs: int = 2,
     vec_env: str = "dummy",
+    workers: int = 1,
     seed: int = 0,
     torch_threads: int | None = 1,
     progress: bool = True,
@@ -104,7 +110,8 @@ def train(
     With ``out_dir`` the model (``model.zip``), its configuration (``config.json``: algorithm,
     filter, task, hyperparameters, budget, versions) and the training episodes
     (``episodes.csv``) are written there. ``torch_threads`` caps torch's threads so that env
-    workers and parallel runs do not fight over the cores (None: torch's default).
+    workers and parallel runs do not fight over the cores (None: torch's default). ``workers``:
+    processes stepping the worlds of ``vec_env="vector"``.
     """
     if algo not in ALGORITHMS:
         raise ConfigError(f"algo must be one of {sorted(ALGORITHMS)}, got {algo!r}")
@@ -114,7 +121,7 @@ def train(
     hparams = algo_config(algo) if hyperparameters is None else hyperparameters
     if torch_threads is not None:
         torch.set_num_threads(torch_threads)
-    env = make_training_env(task, filtered, n_envs=n_envs, seed=seed, vec_env=vec_env)
+    env = make_training_env(task, filtered, n_envs=n_envs, seed=seed, vec_env=vec_env, workers=workers)
     try:
         model = _build_model(algo, hparams, env, seed)
         stats = SafetyStatsCallback()
@@ -154,7 +161,7 @@ def train(
         run.collisions,
     )
     if out_dir is not None:
-        save_run(run, out_dir, n_envs=n_envs, vec_env=vec_env, seed=seed)
+        save_run(run, out_dir, n_envs=n_envs, vec_env=vec_env, workers=workers, seed=seed)
     return run
 
 

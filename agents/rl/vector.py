@@ -180,19 +180,27 @@ def _sub_env_attr(env: VectorEnv, name: str) -> Any:
 
 
 def make_task_vector_env(
-    task: ForestTask, filtered: bool, num_envs: int, vectorization_mode: str = "vector_entry_point"
+    task: ForestTask, filtered: bool, num_envs: int, vectorization_mode: str = "vector_entry_point", workers: int = 1
 ) -> VectorEnv:
     """``num_envs`` worlds of ``task`` as one vector env: ``gym.make_vec`` (the batched sos-nav
     env by default; ``"sync"`` steps single PyBullet envs in turn), then the batched safety
     filter when ``filtered``, actions rescaled from ``[-1, 1]`` and the compact observation; the
-    same stack as :func:`agents.rl.env.make_task_env`, row by row."""
+    same stack as :func:`agents.rl.env.make_task_env`, row by row. ``workers``: processes that
+    step the batched env's worlds (:class:`envs.vector.PlanarNavVectorEnv`; the filter and the
+    learner stay in this one)."""
     if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
         raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
+    if workers != 1 and vectorization_mode != "vector_entry_point":
+        raise ConfigError(
+            'workers is an option of the batched sos-nav vector env (vectorization_mode="vector_entry_point")'
+        )
+    extra = {"workers": workers} if vectorization_mode == "vector_entry_point" else {}
     env = gym.make_vec(
         task.env_id,
         num_envs=num_envs,
         vectorization_mode=vectorization_mode,
         max_episode_steps=task.max_episode_steps,
+        **extra,
         **task.env_kwargs(),
     )
     twist_scale = np.array([_sub_env_attr(env, "v_max")] * 2 + [_sub_env_attr(env, "omega_max")], dtype=float)

@@ -85,10 +85,11 @@ def test_adapter_refuses_what_it_cannot_drive():
         SB3VectorEnv(SyncVectorEnv([make] * 2, autoreset_mode=AutoresetMode.DISABLED))
 
 
-@pytest.mark.parametrize("filtered", [False, True])
-def test_task_vector_env_rows_are_the_single_task_envs(filtered):
+@pytest.mark.parametrize(("filtered", "workers"), [(False, 1), (True, 1), (True, 2)])
+def test_task_vector_env_rows_are_the_single_task_envs(filtered, workers):
     """Row i of the batched task stack is the single stack (analytic physics, as the vector env
-    uses) seeded seed + i: the same compact observations, rewards and ends, step by step."""
+    uses) seeded seed + i: the same compact observations, rewards and ends, step by step; also
+    with the worlds stepped in two processes."""
     from dataclasses import replace
 
     from agents.rl import ForestTask, make_task_env
@@ -96,7 +97,7 @@ def test_task_vector_env_rows_are_the_single_task_envs(filtered):
 
     task = replace(ForestTask(), length=6.0, max_episode_steps=15)
     n, seed = 2, 21
-    vec = make_task_vector_env(task, filtered, n)
+    vec = make_task_vector_env(task, filtered, n, workers=workers)
     singles = [make_task_env(task, filtered, physics="analytic") for _ in range(n)]
     try:
         obs, _ = vec.reset(seed=seed)
