@@ -28,6 +28,10 @@ robot keeps a region it may stay in or leave, but its clearance cannot shrink be
 ``min(margin, d_min)`` step after step; every other disk keeps its full margin. The result is
 checked: no obstacle point lies inside, and :func:`sos_safety.certify` confirms that the
 footprint is contained; ``status`` says what happened (see :class:`FreeRegion`).
+
+The arithmetic runs in compiled kernels (:mod:`envs.free_region_kernels`) that give the numpy
+code's results bit for bit; the numpy code below is kept, and used where the kernels cannot
+promise that (numpy's products round in a way the kernels do not know, or non-contiguous points).
 """
 
 from __future__ import annotations
@@ -39,10 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sos_safety import GeometryError, Polygon, Polytope, Shape, certify
+from sos_safety import GeometryError, InputError, Polygon, Polytope, Shape, certify
 from sos_safety.certificates import support_evaluator
 from sos_safety.certify import sampling_resolution
 
+from . import free_region_kernels as kernels
 from .robots import footprint_polygon
 
 logger = logging.getLogger(__name__)
@@ -219,6 +224,31 @@ class FreeRegionExtractor:
         if box_margin + robot.radius >= max_range:
             raise GeometryError("FreeRegionExtractor box_margin + robot radius must be below max_range")
         self._last_valid = None  # (region, world pose of its body frame) of the last valid extraction
+        # The compiled path (envs.free_region_kernels): where numpy's roundings are known, and on the
+        # layout they were measured on. Work buffers make an extractor not reentrant.
+        self._fast = kernels.MODES is not None and all(
+            a.dtype == np.float64 and a.flags.c_contiguous for a in (self.G, self.h, self.V)
+        )
+        K = len(self.V)
+        self._F = np.zeros((K, 8))  # rows (V, E, 1 / |E|^2, G, h) of the outer polygon
+        self._F[:, :2], self._F[:, 5:7], self._F[:, 7] = self.V, self.G, self.h
+        kernels.edge_terms(self._F, K)
+        self._par = np.array(
+            [self.margin, self._reach, self.seed_length, self.seed_backoff, self.box_margin, self.max_range,
+             0.5 * self.beam_spacing, 0.0]
+        )  # fmt: skip
+        self._par_faces = np.array([self._reach, self._delta_F, self.noise_floor, self._pad, 2.0])
+        self._S, self._box = np.empty((2 * K, 5)), np.empty((4, 3))
+        self._capacity = -1
+        self._reserve(512)
+
+    def _reserve(self, n: int) -> None:
+        """Work buffers of the kernels for ``n`` points (grown by doubling)."""
+        n = max(n, 2 * self._capacity, 1)
+        self._capacity = n
+        self._rows, self._normals, self._key = np.empty((n, 8)), np.empty((n, 2)), np.empty(n)
+        self._rem = np.empty(n, dtype=np.int64)
+        self._zeros = np.zeros(n)
 
     def reset(self) -> None:
         """Forget the last valid region (call at episode start)."""
@@ -274,6 +304,35 @@ class FreeRegionExtractor:
         such a region as not valid.
         """
         P = np.asarray(points, dtype=float).reshape(-1, 2)
+        if self._fast and P.flags.c_contiguous:
+            return self._build_fast(P, target, ranges, inflation, unseen)
+        return self._build_numpy(P, target, ranges, inflation, unseen)
+
+    def _build_fast(self, P: np.ndarray, target, ranges, inflation, unseen: float) -> tuple[Polytope, float, int]:
+        """:meth:`build` by the kernels (``P``: C-contiguous ``(N, 2)`` float64): the same results."""
+        n = len(P)
+        if n > self._capacity:
+            self._reserve(n)
+        target = np.ascontiguousarray(target, dtype=float).reshape(2)
+        ranges = np.hypot(P[:, 0], P[:, 1]) if ranges is None else np.ascontiguousarray(ranges, dtype=float).ravel()
+        extra = self._zeros[:n] if inflation is None else np.ascontiguousarray(inflation, dtype=float).ravel()
+        if len(ranges) != n or len(extra) != n:
+            raise InputError(f"{n} points but {len(ranges)} ranges and {len(extra)} inflations")
+        par, modes, rows, normals, box, key = self._par, kernels.MODES, self._rows, self._normals, self._box, self._key
+        par[7] = unseen
+        t, n_box, k = kernels.seed_and_points(
+            P, ranges, extra, target, self._F, par, modes, self._S, box, rows, normals
+        )
+        if k == 0:
+            return Polytope._trusted(box[:, :2].copy(), box[:, 2].copy()), t, n_box
+        support = self._support(normals[:k])  # the shape's own evaluator, as in the numpy code
+        A, b = kernels.faces(rows, normals, support, k, self._F, box, self._par_faces, modes, key, self._rem)
+        if not len(b):  # tied keys: np.argsort orders them, as in the numpy code
+            A, b = kernels.greedy_faces(np.argsort(key[:k]), rows, normals, box, modes, self._rem)
+        return Polytope._trusted(A, b), t, n_box
+
+    def _build_numpy(self, P: np.ndarray, target, ranges, inflation, unseen: float) -> tuple[Polytope, float, int]:
+        """:meth:`build` in numpy (the code the kernels reproduce)."""
         target = np.asarray(target, dtype=float).reshape(2)
         r = np.hypot(*target)
         d = target / r if r > 1e-9 else np.array([1.0, 0.0])
@@ -369,9 +428,14 @@ class FreeRegionExtractor:
         if not math.isfinite(unseen):
             stop, stop_margin = self._stop
             return FreeRegion(stop, "invalid", 0.0, len(P), stop_margin, time.perf_counter() - t0)
-        region, seed, n = self.build(P, target, ranges, inflation, unseen)
+        fast = self._fast and P.flags.c_contiguous
+        build = self._build_fast if fast else self._build_numpy
+        region, seed, n = build(P, target, ranges, inflation, unseen)
         cert = certify(self.robot, region)
-        no_point_inside = not np.any(region.contains(P, tol=-1e-9))
+        if fast:
+            no_point_inside = not kernels.any_point_inside(P, region.A, region.b, -1e-9, kernels.MODES)
+        else:
+            no_point_inside = not np.any(region.contains(P, tol=-1e-9))
         if cert.contained and no_point_inside:
             if world_pose is not None:
                 self._last_valid = (region, world_pose)  # moved into a new frame only when needed
