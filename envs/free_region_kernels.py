@@ -177,22 +177,15 @@ def _sweep_length(P, d0, d1, limit, F, par, modes):  # pragma: no cover - compil
         wmax, wmin = _max(wmax, w), _min(wmin, w)
     s_hi, s_lo = wmax + margin, wmin - margin
     a_lo, a_hi = -reach, limit + reach
-    flag = np.empty(n)
-    for j in range(n):  # the corridor
+    xs, ys = np.empty(n), np.empty(n)
+    nc = 0
+    for j in range(n):  # the corridor (compacted without a branch: a point is written, kept or not)
         along = _dot2(P[j, 0], P[j, 1], d0, d1, mode_p)
         side = _dot2(P[j, 0], P[j, 1], e0, e1, mode_p)
-        flag[j] = 1.0 if (side <= s_hi) & (side >= s_lo) & (along >= a_lo) & (along <= a_hi) else 0.0
-    nc = 0
-    for j in range(n):
-        nc += flag[j] != 0.0
+        xs[nc], ys[nc] = P[j, 0], P[j, 1]
+        nc += (side <= s_hi) & (side >= s_lo) & (along >= a_lo) & (along <= a_hi)
     if nc == 0:
         return limit
-    xs, ys = np.empty(nc), np.empty(nc)
-    q = 0
-    for j in range(n):
-        if flag[j] != 0.0:
-            xs[q], ys[q] = P[j, 0], P[j, 1]
-            q += 1
     mode_m = modes[GEMM] if nc >= 2 else modes[VM]
     # _sweep_interval of m = h - g.p and of m + margin: [lo, hi] per point, face after face
     lo_f, hi_f, lo_c, hi_c = np.full(nc, -np.inf), np.full(nc, np.inf), np.full(nc, -np.inf), np.full(nc, np.inf)
@@ -311,22 +304,19 @@ def seed_and_points(P, ranges, extra, target, F, par, modes, S, box, rows, norma
         box[q, 2] = box[q, 2] + grow - unseen
 
     # Disks reaching into the box (P @ box_dirs.T: gemm, or gemv for one point). The loops over
-    # points below have no branch (flags, selects): the compiler runs them on vectors of points.
+    # points below have no branch (flags, selects): the compiler runs some on vectors of points.
     xs, ys, flag, idx = np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
     mode_b = modes[GEMM] if n >= 2 else modes[VM]
     b00, b01, b02, b10, b11, b12 = box[0, 0], box[0, 1], box[0, 2], box[1, 0], box[1, 1], box[1, 2]
     b20, b21, b22, b30, b31, b32 = box[2, 0], box[2, 1], box[2, 2], box[3, 0], box[3, 1], box[3, 2]
-    for j in range(n):
+    nb = 0
+    for j in range(n):  # compacted without a branch: a point is written, kept or not
         x, y = P[j, 0], P[j, 1]
         rad = (margin + half_spacing * ranges[j]) + extra[j]
         inside = (_dot2(x, y, b00, b01, mode_b) - rad < b02) & (_dot2(x, y, b10, b11, mode_b) - rad < b12)
         inside &= (_dot2(x, y, b20, b21, mode_b) - rad < b22) & (_dot2(x, y, b30, b31, mode_b) - rad < b32)
-        flag[j] = 1.0 if inside else 0.0
-    nb = 0
-    for j in range(n):
-        if flag[j] != 0.0:
-            idx[nb], xs[nb], ys[nb] = j, P[j, 0], P[j, 1]
-            nb += 1
+        idx[nb], xs[nb], ys[nb] = j, x, y
+        nb += inside
     # Outside F (P @ G.T <= h on every face: the robot overlaps the point).
     mode_f = modes[GEMM] if nb >= 2 else modes[VM]
     for j in range(nb):
@@ -336,10 +326,9 @@ def seed_and_points(P, ranges, extra, target, F, par, modes, S, box, rows, norma
         for j in range(nb):
             flag[j] = flag[j] if _dot2(xs[j], ys[j], g0, g1, mode_f) <= hi else 0.0
     nf = 0
-    for q in range(nb):
-        if flag[q] == 0.0:
-            idx[nf], xs[nf], ys[nf] = idx[q], xs[q], ys[q]
-            nf += 1
+    for q in range(nb):  # in place (nf <= q), without a branch
+        idx[nf], xs[nf], ys[nf] = idx[q], xs[q], ys[q]
+        nf += flag[q] == 0.0
     # Nearest points of the seed (_project_to_polygon: the first nearest edge, as np.argmin).
     bdx, bdy, bd2 = np.empty(nf), np.empty(nf), np.empty(nf)
     for i in range(ns):
