@@ -13,18 +13,23 @@ IEEE operations in the same order, with no temporaries:
 * :func:`any_point_inside`: ``np.any(region.contains(P, tol))``.
 
 The support function of the shape stays the shape's own numpy evaluator, called between the two
-kernels. ``np.argsort`` (introsort, not stable) is replaced only where the order it returns is
-the only one possible, distinct keys and no NaN; with ties it is called as before.
+kernels. ``np.argsort`` (introsort, not stable) is not needed where the keys left at each step
+of the face loop have one least element: any sorted order then gives the same faces, and the
+loop takes the least key left. Where two disks of the least key are both left, the faces depend
+on how numpy orders ties, and ``np.argsort`` is called as before (mirror-symmetric scans, e.g. a
+wall behind a robot facing along it, do this often).
 
 Where the numpy code has a matrix product, the product of rows of two coordinates ``x.y`` is
-computed by numpy's BLAS, and how depends on the call: on the machines measured, ``gemm``
-(``(n, 2) @ (2, k)``, ``n, k >= 2``) returns ``fma(x1, y1, x0 y0)``, ``gemv`` (``(n, 2) @ (2,)``,
-``n >= 2``, and ``(1, 2) @ (2, k)``) ``fma(x0, y0, x1 y1)``, and a single dot ``(1, 2) @ (2,)``
-another of the three. This depends on the BLAS kernel that OpenBLAS picks for the CPU, so it is
-not assumed: :func:`calibrate` asks numpy, at import, on probes where the three roundings differ,
-which one each call form uses, and the kernels take the answer (``modes``). If any call form
-matches none of them (or the compiled arithmetic were not plain IEEE), :data:`MODES` is ``None``
-and the extractor keeps its numpy code.
+computed by numpy's BLAS, and how depends on the call. Measured here (an AVX-512 Xeon, numpy
+2.4 with OpenBLAS 0.3.31): ``gemm`` (``(n, 2) @ (2, k)``, ``n, k >= 2``) and a single dot
+(``(1, 2) @ (2,)``) return ``fma(x1, y1, x0 y0)``, ``gemv`` (``(n, 2) @ (2,)``, ``n >= 2``, and
+``(1, 2) @ (2, k)``) ``fma(x0, y0, x1 y1)``, and ``einsum`` the plain ``x0 y0 + x1 y1``. This
+depends on the BLAS kernel that OpenBLAS picks for the CPU, so it is not assumed:
+:func:`calibrate` asks numpy, at import, on probes where the three roundings differ, which one
+each call form uses, and the kernels take the answer (``modes``). If any call form matches none
+of them (or the compiled arithmetic were not plain IEEE), :data:`MODES` is ``None`` and the
+extractor keeps its numpy code. The kernels have explicit signatures: they are compiled at
+import (or loaded from numba's cache), never during a control step.
 
 NaN propagates as in numpy (``max``, ``min``, ``argmin``, ``maximum``, ``minimum``, ``clip``),
 and Python's ``max(a, b)`` / ``min(a, b)`` keep their first argument on ties, as the numpy code
