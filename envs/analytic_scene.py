@@ -31,9 +31,13 @@ except within 6e-5 m of contact for the polygons Bullet rounds.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 from sos_safety import ConfigError, InputError, Pose2D, Shape
+from sos_safety.qp2d import RO1, RO2, RO3, W1, _njit
 
 from .movers import MOVER_HEIGHT, polygon_circle_distance
 from .raycast import AnalyticLidar
@@ -95,15 +99,105 @@ def polygon_box_distance(polygon: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return convex_polygon_distance(np.broadcast_to(P, (len(B), *P.shape)), _box_corners(B))
 
 
-def _pad_rows(rows: list[np.ndarray], cols: int, fill: float) -> tuple[np.ndarray, np.ndarray]:
-    n = max((len(r) for r in rows), default=0)
-    out = np.full((len(rows), n, cols), fill)
-    valid = np.zeros((len(rows), n), dtype=bool)
-    for i, r in enumerate(rows):
-        out[i, : len(r)] = r
-        valid[i, : len(r)] = True
-    return out, valid
+_I1 = numba.types.Array(numba.int64, 1, "C", readonly=True)
 
+
+@_njit()
+def _origin_box_distance(ox, oy, cores, k):
+    """Signed distance of ``(ox, oy)`` to box ``k`` (:meth:`WorldMap.obstacle_distances`' formula)."""
+    rx, ry = ox - cores[k, 0], oy - cores[k, 1]
+    c, s = cores[k, 4], cores[k, 5]
+    qx = abs(rx * c + ry * s) - cores[k, 2]
+    qy = abs(-rx * s + ry * c) - cores[k, 3]
+    return math.hypot(max(qx, 0.0), max(qy, 0.0)) + min(max(qx, qy), 0.0)
+
+
+@_njit()
+def _sat_gap_one(A, B):
+    """:func:`_sat_gap` of one pair of ccw polygons."""
+    L = A.shape[0]
+    out = -math.inf
+    for j in range(L):
+        ex, ey = A[(j + 1) % L, 0] - A[j, 0], A[(j + 1) % L, 1] - A[j, 1]
+        nx, ny = ey, -ex
+        norm = math.sqrt(nx * nx + ny * ny)
+        nx, ny = nx / norm, ny / norm
+        h = nx * A[j, 0] + ny * A[j, 1]
+        low = math.inf
+        for i in range(B.shape[0]):
+            low = min(low, nx * B[i, 0] + ny * B[i, 1])
+        out = max(out, low - h)
+    return out
+
+
+@_njit()
+def _segment_distance_one(P, A):
+    """:func:`_segment_distances` of one pair: the least distance from the points ``P`` to the
+    edges of the closed polygon ``A``."""
+    L = A.shape[0]
+    best = math.inf
+    for j in range(L):
+        ex, ey = A[(j + 1) % L, 0] - A[j, 0], A[(j + 1) % L, 1] - A[j, 1]
+        L2 = ex * ex + ey * ey
+        for i in range(P.shape[0]):
+            rx, ry = P[i, 0] - A[j, 0], P[i, 1] - A[j, 1]
+            t = min(max((rx * ex + ry * ey) / L2, 0.0), 1.0)
+            dx, dy = rx - t * ex, ry - t * ey
+            best = min(best, math.sqrt(dx * dx + dy * dy))
+    return best
+
+
+@_njit(numba.void(RO2, _I1, RO2, RO2, _I1, RO2, RO3, _I1, RO1, W1))
+def _clearance_kernel(origins, poly_start, polys, circles, circle_start, cores, core_corners, core_start, reach, out):
+    """:func:`prism_clearances` of ``W`` scenes in one compiled pass: scene ``w``'s footprint
+    (world frame, ccw) is rows ``poly_start[w]:poly_start[w + 1]`` of ``polys``, its circles
+    and box cores (``(x, y, hx, hy, cos yaw, sin yaw)`` with their corners) likewise; ``origins``
+    the poses' positions. Every distance is the numpy functions' operations in their order
+    (:func:`envs.movers.polygon_circle_distance`, :func:`convex_polygon_distance`), so the
+    clearance equals :meth:`AnalyticScene.obstacle_clearances`' minimum bit for bit; the origin's
+    distances that the culling compares are :meth:`envs.world_map.WorldMap.obstacle_distances`'."""
+    m = BULLET_MARGIN
+    for w in range(origins.shape[0]):
+        ox, oy = origins[w, 0], origins[w, 1]
+        p0, p1 = poly_start[w], poly_start[w + 1]
+        K = p1 - p0
+        c0, c1, b0, b1 = circle_start[w], circle_start[w + 1], core_start[w], core_start[w + 1]
+        # The origin's signed distance to every obstacle, and the least one (the culling bound).
+        d_min = math.inf
+        for k in range(c0, c1):
+            dx, dy = ox - circles[k, 0], oy - circles[k, 1]
+            d_min = min(d_min, math.sqrt(dx * dx + dy * dy) - circles[k, 2])
+        for k in range(b0, b1):
+            d_min = min(d_min, _origin_box_distance(ox, oy, cores, k))
+        best = math.inf
+        for k in range(c0, c1):
+            dx, dy = ox - circles[k, 0], oy - circles[k, 1]
+            if math.sqrt(dx * dx + dy * dy) - circles[k, 2] - reach[w] - 2.0 * m > d_min:
+                continue
+            cx, cy = circles[k, 0], circles[k, 1]
+            seg2, inside = math.inf, True
+            for j in range(K):
+                vx, vy = polys[p0 + j, 0], polys[p0 + j, 1]
+                nx, ny = polys[p0 + (j + 1) % K, 0], polys[p0 + (j + 1) % K, 1]
+                ex, ey = nx - vx, ny - vy
+                rx, ry = cx - vx, cy - vy
+                t = min(max((rx * ex + ry * ey) / (ex * ex + ey * ey), 0.0), 1.0)
+                qx, qy = rx - t * ex, ry - t * ey
+                seg2 = min(seg2, qx * qx + qy * qy)
+                inside = inside and ex * ry - ey * rx >= 0
+            seg = math.sqrt(seg2)
+            best = min(best, (-seg if inside else seg) - circles[k, 2] - m)
+        for k in range(b0, b1):
+            if _origin_box_distance(ox, oy, cores, k) - reach[w] - 2.0 * m > d_min:
+                continue
+            B = core_corners[k]
+            gap = max(_sat_gap_one(polys[p0:p1], B), _sat_gap_one(B, polys[p0:p1]))
+            if gap > 0.0:
+                d = min(_segment_distance_one(polys[p0:p1], B), _segment_distance_one(B, polys[p0:p1]))
+            else:
+                d = gap
+            best = min(best, d - 2.0 * m)
+        out[w] = best
 
 def prism_clearances(scenes: list[AnalyticScene], poses: list[Pose2D]) -> np.ndarray:
     """``(W,)`` :meth:`AnalyticScene.clearance` of ``scenes[i]`` at ``poses[i]``, in one batch.
@@ -115,83 +209,53 @@ def prism_clearances(scenes: list[AnalyticScene], poses: list[Pose2D]) -> np.nda
     while the clearance to the obstacle of the least ``d_j`` is at most ``d_j`` (the origin is
     in the prism; the core is within ``m sqrt 2`` of the box). An obstacle with
     ``d_k - rho - 2 m > min_j d_j`` is therefore skipped: the minimum is the same.
+
+    One compiled pass over all scenes (:func:`_clearance_kernel`), with the obstacles of the
+    scenes stacked once per set of worlds (they change only at a build).
     """
     W = len(scenes)
     out = np.full(W, np.inf)
     live = [i for i, sc in enumerate(scenes) if sc.world is not None and sc.world.n_obstacles]
     if not live:
         return out
-    circles, boxes, polys = [], [], []
-    keep, n_circles = _candidates([scenes[i] for i in live], [poses[i] for i in live])
-    for k, i in enumerate(live):
-        sc, pose = scenes[i], poses[i]
-        nc, nb = len(sc._circles), len(sc._cores)
-        circles.append(sc._circles[keep[k, :nc]])
-        boxes.append(sc._cores[keep[k, n_circles : n_circles + nb]])
-        polys.append(pose.transform(sc._footprint))
-    K = max(len(P) for P in polys)
-    if any(len(P) != K for P in polys):  # different robots: one at a time
-        for i in live:
-            out[i] = prism_clearances([scenes[i]], [poses[i]])[0]
-        return out
-    P = np.stack(polys)  # (L, K, 2)
-    C, cvalid = _pad_rows(circles, 3, 0.0)
-    B, bvalid = _pad_rows(boxes, 5, 1.0)
-    best = np.full(len(live), np.inf)
-    if C.shape[1]:
-        dc = _polygons_disks(P, C) - BULLET_MARGIN
-        best = np.minimum(best, np.where(cvalid, dc, np.inf).min(axis=1))
-    if B.shape[1]:
-        L, M = B.shape[:2]
-        A = np.broadcast_to(P[:, None], (L, M, K, 2)).reshape(L * M, K, 2)
-        db = convex_polygon_distance(A, _box_corners(B.reshape(L * M, 5))).reshape(L, M) - 2.0 * BULLET_MARGIN
-        best = np.minimum(best, np.where(bvalid, db, np.inf).min(axis=1))
+    stacked = _stacked([scenes[i] for i in live])
+    polys = [poses[i].transform(scenes[i]._footprint) for i in live]
+    poly_start = np.zeros(len(live) + 1, dtype=np.int64)
+    np.cumsum([len(P) for P in polys], out=poly_start[1:])
+    origins = np.array([[poses[i].x, poses[i].y] for i in live])
+    best = np.empty(len(live))
+    _clearance_kernel(origins, poly_start, np.concatenate(polys), *stacked, best)
     out[live] = best
     return out
 
 
-#: The padded obstacles of the last scenes :func:`_candidates` saw (they change only at a build).
-_PADDED: dict = {}
+#: The stacked obstacles of the last scenes :func:`_stacked` saw, keyed by their arrays.
+_STACKED: dict = {}
 
 
-def _candidates(scenes: list[AnalyticScene], poses: list[Pose2D]) -> tuple[np.ndarray, int]:
-    """Per scene the obstacles :func:`prism_clearances` measures (its culling rule, with the signed
-    distances of :meth:`envs.world_map.WorldMap.obstacle_distances` computed for all scenes at
-    once, element by element the same arithmetic): ``(L, Nc + Nb)`` masks over the scenes'
-    circles padded to ``Nc`` columns, then their boxes, and ``Nc``."""
-    key = [(sc.world.circles, sc.world.boxes) for sc in scenes]
-    if len(_PADDED.get("key", ())) != len(key) or any(
-        a is not c or b is not d for (a, b), (c, d) in zip(_PADDED["key"], key, strict=True)
+def _stacked(scenes: list[AnalyticScene]) -> tuple:
+    """The kernel's obstacle arguments for ``scenes``: circles, box cores (with cos, sin) and
+    their corners stacked, with each scene's start rows, and the scenes' reaches."""
+    key = [(sc._circles, sc._cores) for sc in scenes]
+    cached = _STACKED.get("key")
+    if cached is None or len(cached) != len(key) or any(
+        a is not c or b is not d for (a, b), (c, d) in zip(cached, key, strict=True)
     ):
-        C, cvalid = _pad_rows([c for c, _ in key], 3, 0.0)
-        B, bvalid = _pad_rows([b for _, b in key], 5, 1.0)
-        _PADDED.update(key=key, C=C, cvalid=cvalid, B=B, bvalid=bvalid)
-    C, cvalid, B, bvalid = _PADDED["C"], _PADDED["cvalid"], _PADDED["B"], _PADDED["bvalid"]
-    O = np.array([[po.x, po.y] for po in poses])[:, None, :]  # (L, 1, 2)
-    dc = np.linalg.norm(O - C[:, :, :2], axis=2) - C[:, :, 2]
-    rel = O - B[:, :, :2]
-    c, s = np.cos(B[:, :, 4]), np.sin(B[:, :, 4])
-    qx = np.abs(rel[..., 0] * c + rel[..., 1] * s) - B[:, :, 2]
-    qy = np.abs(-rel[..., 0] * s + rel[..., 1] * c) - B[:, :, 3]
-    db = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
-    d = np.concatenate([np.where(cvalid, dc, np.inf), np.where(bvalid, db, np.inf)], axis=1)
-    reach = np.array([sc._reach for sc in scenes])[:, None]
-    return d - reach - 2.0 * BULLET_MARGIN <= d.min(axis=1, keepdims=True), C.shape[1]
-
-
-def _polygons_disks(P: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """``(L, N)`` signed distance from the convex ccw polygons ``P`` ``(L, K, 2)`` to the disks
-    ``C`` ``(L, N, 3)`` (:func:`envs.movers.polygon_circle_distance`, batched)."""
-    Vx, Vy = P[:, None, :, 0], P[:, None, :, 1]  # (L, 1, K)
-    nxt = np.r_[1 : P.shape[1], 0]
-    Ex, Ey = Vx[..., nxt] - Vx, Vy[..., nxt] - Vy
-    L2 = Ex * Ex + Ey * Ey
-    rx, ry = C[:, :, 0, None] - Vx, C[:, :, 1, None] - Vy  # (L, N, K)
-    s = np.clip((rx * Ex + ry * Ey) / L2, 0.0, 1.0)
-    dx, dy = rx - s * Ex, ry - s * Ey
-    seg = np.sqrt((dx * dx + dy * dy).min(axis=2))
-    inside = (Ex * ry - Ey * rx >= 0).all(axis=2)
-    return np.where(inside, -seg, seg) - C[:, :, 2]
+        circle_start = np.zeros(len(scenes) + 1, dtype=np.int64)
+        core_start = np.zeros(len(scenes) + 1, dtype=np.int64)
+        np.cumsum([len(c) for c, _ in key], out=circle_start[1:])
+        np.cumsum([len(b) for _, b in key], out=core_start[1:])
+        circles = np.concatenate([c for c, _ in key]).reshape(-1, 3)
+        cores = np.concatenate([b for _, b in key]).reshape(-1, 5)
+        cores6 = np.column_stack([cores[:, :4], np.cos(cores[:, 4]), np.sin(cores[:, 4])])
+        corners = _box_corners(cores) if len(cores) else np.zeros((0, 4, 2))
+        reach = np.array([sc._reach for sc in scenes])
+        args = (
+            np.ascontiguousarray(circles), circle_start, np.ascontiguousarray(cores6),
+            np.ascontiguousarray(corners), core_start, reach,
+        )  # fmt: skip
+        _STACKED.update(key=key, args=args)
+    return _STACKED["args"]
 
 
 class AnalyticMoverBodies:

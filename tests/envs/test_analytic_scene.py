@@ -21,7 +21,6 @@ from hypothesis import strategies as st
 from envs.analytic_scene import (
     BULLET_MARGIN,
     AnalyticScene,
-    _candidates,
     convex_polygon_distance,
     polygon_box_distance,
     prism_clearances,
@@ -171,10 +170,11 @@ def test_clearance_equals_pybullet():
 
 
 def test_batched_culled_clearance_equals_the_full_minimum():
-    """prism_clearances (nearest-candidate culling, padded batch over scenes) returns exactly the
-    minimum of every obstacle's clearance, scene by scene, and a prefetched value is used once."""
+    """prism_clearances (nearest-candidate culling, one compiled pass over the scenes) returns
+    exactly the minimum of every obstacle's clearance (the numpy distances), scene by scene, and a
+    prefetched value is used once."""
     rng = np.random.default_rng(9)
-    for _ in range(30):
+    for _ in range(120):
         robot = make_robot(ROBOT_NAMES[rng.integers(len(ROBOT_NAMES))])
         scenes, poses = [], []
         for _ in range(int(rng.integers(1, 6))):
@@ -190,26 +190,3 @@ def test_batched_culled_clearance_equals_the_full_minimum():
     assert scene.clearance(Pose2D(pose.x, pose.y, pose.yaw)) != -7.0  # another pose object: computed
     scene.prefetch(pose, -7.0)
     assert scene.clearance(pose) == -7.0 and scene.clearance(pose) != -7.0
-
-
-def test_batched_culling_equals_the_per_scene_rule():
-    """The candidates prism_clearances measures, found for all scenes at once, are those of the
-    per-scene rule (signed distances from WorldMap.obstacle_distances, then the culling bound)."""
-    rng = np.random.default_rng(4)
-    for _ in range(20):
-        robot = make_robot(ROBOT_NAMES[rng.integers(len(ROBOT_NAMES))])
-        scenes, poses = [], []
-        for _ in range(int(rng.integers(1, 6))):
-            scene = AnalyticScene(AnalyticLidar())
-            scene.build(_random_scene(rng), robot)
-            scenes.append(scene)
-            poses.append(Pose2D(*rng.uniform([-1.5, -1.5, -math.pi], [1.5, 1.5, math.pi])))
-        keep, n_circles = _candidates(scenes, poses)
-        for k, (sc, pose) in enumerate(zip(scenes, poses, strict=True)):
-            d = sc.world.obstacle_distances(pose.translation)[0]
-            want = d - sc._reach - 2.0 * BULLET_MARGIN <= d.min()
-            nc, nb = len(sc.world.circles), len(sc.world.boxes)
-            np.testing.assert_array_equal(keep[k, :nc], want[:nc])
-            np.testing.assert_array_equal(keep[k, n_circles : n_circles + nb], want[nc:])
-            assert not keep[k, nc:n_circles].any() and not keep[k, n_circles + nb :].any()  # padding
-            assert 0 < want.sum() < len(want) or len(want) == 1  # some obstacles culled, some kept
