@@ -387,17 +387,26 @@ def _poly_roots(coef: np.ndarray, n: int, radius: np.ndarray, out: np.ndarray) -
 
 @_njit()
 def _circle_stationary_one(
-    H: np.ndarray, g: np.ndarray, r: float, unit: np.ndarray, coef: np.ndarray, roots: np.ndarray, radius: np.ndarray
+    H00: float,
+    H01: float,
+    H11: float,
+    g0: float,
+    g1: float,
+    r: float,
+    unit: np.ndarray,
+    coef: np.ndarray,
+    roots: np.ndarray,
+    radius: np.ndarray,
 ) -> None:
     """:func:`_circle_stationary` for one problem: the (up to 4) stationary angles, as the unit
     vectors ``exp(i phi)``, into the complex ``unit`` (NaN where absent); same quartic, same
     filter, same Newton polish on the angle and the same stopping rule. The angle is carried by
     its unit vector (a step ``s`` multiplies it by ``exp(-i s)``), which spares the numpy path's
     arctan2 and its complex exponential per step and per root, about half the cost of this
-    step; the two agree to rounding. ``coef``, ``roots`` (complex, 5 and 4) and ``radius`` (4)
-    are scratch."""
-    c4 = r * (H[0, 1] + 0.5j * (H[0, 0] - H[1, 1]))
-    c3 = g[1] + 1j * g[0]
+    step; the two agree to rounding. ``H = [[H00, H01], [H01, H11]]``, ``g = (g0, g1)``;
+    ``coef``, ``roots`` (complex, 5 and 4) and ``radius`` (4) are scratch."""
+    c4 = r * (H01 + 0.5j * (H00 - H11))
+    c3 = g1 + 1j * g0
     a4 = abs(c4)
     scale = max(a4, abs(c3)) + 1e-300
     a3 = abs(c3)
@@ -446,6 +455,126 @@ def _circle_stationary_one(
 
 
 @_njit()
+def _qp2_one(
+    H00: float,
+    H01: float,
+    H10: float,
+    H11: float,
+    g0: float,
+    g1: float,
+    G: np.ndarray,
+    h: np.ndarray,
+    m: int,
+    r: float,
+    feas_tol: float,
+    x0x: float,
+    x0y: float,
+    has_x0: bool,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    hk: np.ndarray,
+    nk: np.ndarray,
+    unit: np.ndarray,
+    coef: np.ndarray,
+    roots: np.ndarray,
+    radius: np.ndarray,
+) -> tuple[float, float, float]:
+    """One problem of :func:`solve_qp2_batch` (``H``, ``g``, the first ``m`` rows of ``G (., 2)``
+    and ``h``): candidates in the order of :func:`candidates`, each pulled onto the disk, checked
+    and evaluated as it is made; the first of least value wins (``np.argmin``'s tie-breaking).
+    Returns ``(value, v_x, v_y)``, ``(inf, nan, nan)`` where infeasible. ``gx``, ``gy``, ``hk``,
+    ``nk`` (at least ``m``), ``unit``, ``coef``, ``roots`` (complex, 4, 5, 4) and ``radius`` (4)
+    are scratch. Called by :func:`_qp2_solve` and by the branch solve of
+    :mod:`sos_safety.branches`."""
+    disk_lim = r * (1.0 + 1e-9)
+    # the rows some point of the disk can violate (the others: see _redundant_rows)
+    n = 0
+    for i in range(m):
+        a, c = G[i, 0], G[i, 1]
+        n2 = a * a + c * c
+        if not (h[i] > r * (1.0 + 1e-6) * np.sqrt(n2)):
+            gx[n], gy[n], hk[n], nk[n] = a, c, h[i], n2
+            n += 1
+    best = np.inf
+    bx = np.nan
+    by = np.nan
+    n_cand = 1 + 3 * n + n * (n - 1) // 2 + 8
+    # Candidate index j walks the order of candidates(); the point of j is made below.
+    for j in range(n_cand):
+        if j == 0:
+            if has_x0:
+                cx, cy = x0x, x0y
+            else:  # -pinv(H) g as pinv2
+                det = H00 * H11 - H01 * H01
+                tr = H00 + H11
+                if det > 1e-12 * tr * tr:
+                    p00, p01, p11 = H11 / det, -H01 / det, H00 / det
+                elif tr > 1e-300:
+                    t2 = tr * tr
+                    p00, p01, p11 = H00 / t2, H01 / t2, H11 / t2
+                else:
+                    p00, p01, p11 = 0.0, 0.0, 0.0
+                cx, cy = -(p00 * g0 + p01 * g1), -(p01 * g0 + p11 * g1)
+        elif j < 1 + 3 * n:
+            grp, i = (j - 1) // n, (j - 1) % n
+            a, c = gx[i], gy[i]
+            n2 = nk[i]
+            k = hk[i] / n2
+            v0x, v0y = a * k, c * k
+            inv = 1.0 / np.sqrt(n2)
+            dx, dy = -c * inv, a * inv
+            if grp == 0:
+                Hdx, Hdy = H00 * dx + H01 * dy, H01 * dx + H11 * dy
+                dHd = dx * Hdx + dy * Hdy
+                t = -(Hdx * v0x + Hdy * v0y + dx * g0 + dy * g1) / dHd if dHd > _DET_TOL else np.nan
+            else:
+                t = np.sqrt(r * r - hk[i] * k)
+                if grp == 2:
+                    t = -t
+            cx, cy = v0x + t * dx, v0y + t * dy
+        elif j < 1 + 3 * n + n * (n - 1) // 2:
+            # pair index in np.triu_indices order: (0,1), (0,2), ..., (1,2), ...
+            q = j - 1 - 3 * n
+            i = 0
+            while q >= n - 1 - i:
+                q -= n - 1 - i
+                i += 1
+            jj = i + 1 + q
+            det = gx[i] * gy[jj] - gy[i] * gx[jj]
+            if abs(det) <= _DET_TOL * np.sqrt(nk[i] * nk[jj]):
+                continue
+            cx = (hk[i] * gy[jj] - hk[jj] * gy[i]) / det
+            cy = (gx[i] * hk[jj] - gx[jj] * hk[i]) / det
+        else:
+            q = j - (n_cand - 8)
+            if q == 0:
+                _circle_stationary_one(H00, H01, H11, g0, g1, r, unit, coef, roots, radius)
+            if q < 4:
+                if unit[q].real != unit[q].real:
+                    continue
+                cx, cy = r * unit[q].real, r * unit[q].imag
+            else:
+                cx, cy = r * _FIXED_POINTS[q - 4, 0], r * _FIXED_POINTS[q - 4, 1]
+        norm = np.hypot(cx, cy)
+        if not (norm <= disk_lim):
+            continue
+        if norm > r:  # a rounding error outside the disk: pulled onto it
+            s = r / norm
+            cx, cy = cx * s, cy * s
+        f = (cx * H00 + cy * H10 + 2.0 * g0) * cx + (cx * H01 + cy * H11 + 2.0 * g1) * cy
+        if not (f < best):  # cannot win: its feasibility does not matter
+            continue
+        ok = True
+        for i in range(n):
+            if not (gx[i] * cx + gy[i] * cy <= hk[i] + feas_tol):
+                ok = False
+                break
+        if ok:
+            best, bx, by = f, cx, cy
+    return best, bx, by
+
+
+@_njit()
 def _qp2_solve(
     H: np.ndarray,
     g: np.ndarray,
@@ -458,10 +587,8 @@ def _qp2_solve(
     v_out: np.ndarray,
     f_out: np.ndarray,
 ) -> None:
-    """:func:`solve_qp2_batch` for ``B`` problems, one after the other: candidates in the order
-    of :func:`candidates`, each pulled onto the disk, checked and evaluated as it is made; the
-    first of least value wins (``np.argmin``'s tie-breaking). Typed by its callers (the kernel
-    below, and the branch solve of :mod:`sos_safety.branches`)."""
+    """:func:`solve_qp2_batch` for ``B`` problems, one after the other (:func:`_qp2_one`).
+    Typed by its callers (the kernel below, and the branch solve of :mod:`sos_safety.branches`)."""
     B, m = G.shape[0], G.shape[1]
     gx = np.empty(m)
     gy = np.empty(m)
@@ -471,95 +598,33 @@ def _qp2_solve(
     coef = np.empty(5, dtype=np.complex128)
     roots = np.empty(4, dtype=np.complex128)
     radius = np.empty(4)
-    disk_lim = r * (1.0 + 1e-9)
     for b in range(B):
-        H00, H01, H10, H11 = H[b, 0, 0], H[b, 0, 1], H[b, 1, 0], H[b, 1, 1]
-        g0, g1 = g[b, 0], g[b, 1]
-        # the rows some point of the disk can violate (the others: see _redundant_rows)
-        n = 0
-        for i in range(m):
-            a, c = G[b, i, 0], G[b, i, 1]
-            n2 = a * a + c * c
-            if not (h[b, i] > r * (1.0 + 1e-6) * np.sqrt(n2)):
-                gx[n], gy[n], hk[n], nk[n] = a, c, h[b, i], n2
-                n += 1
-        best = np.inf
-        bx = np.nan
-        by = np.nan
-        n_cand = 1 + 3 * n + n * (n - 1) // 2 + 8
-        # Candidate index j walks the order of candidates(); the point of j is made below.
-        for j in range(n_cand):
-            if j == 0:
-                if has_x0:
-                    cx, cy = x0[b, 0], x0[b, 1]
-                else:  # -pinv(H) g as pinv2
-                    det = H00 * H11 - H01 * H01
-                    tr = H00 + H11
-                    if det > 1e-12 * tr * tr:
-                        p00, p01, p11 = H11 / det, -H01 / det, H00 / det
-                    elif tr > 1e-300:
-                        t2 = tr * tr
-                        p00, p01, p11 = H00 / t2, H01 / t2, H11 / t2
-                    else:
-                        p00, p01, p11 = 0.0, 0.0, 0.0
-                    cx, cy = -(p00 * g0 + p01 * g1), -(p01 * g0 + p11 * g1)
-            elif j < 1 + 3 * n:
-                grp, i = (j - 1) // n, (j - 1) % n
-                a, c = gx[i], gy[i]
-                n2 = nk[i]
-                k = hk[i] / n2
-                v0x, v0y = a * k, c * k
-                inv = 1.0 / np.sqrt(n2)
-                dx, dy = -c * inv, a * inv
-                if grp == 0:
-                    Hdx, Hdy = H00 * dx + H01 * dy, H01 * dx + H11 * dy
-                    dHd = dx * Hdx + dy * Hdy
-                    t = -(Hdx * v0x + Hdy * v0y + dx * g0 + dy * g1) / dHd if dHd > _DET_TOL else np.nan
-                else:
-                    t = np.sqrt(r * r - hk[i] * k)
-                    if grp == 2:
-                        t = -t
-                cx, cy = v0x + t * dx, v0y + t * dy
-            elif j < 1 + 3 * n + n * (n - 1) // 2:
-                # pair index in np.triu_indices order: (0,1), (0,2), ..., (1,2), ...
-                q = j - 1 - 3 * n
-                i = 0
-                while q >= n - 1 - i:
-                    q -= n - 1 - i
-                    i += 1
-                jj = i + 1 + q
-                det = gx[i] * gy[jj] - gy[i] * gx[jj]
-                if abs(det) <= _DET_TOL * np.sqrt(nk[i] * nk[jj]):
-                    continue
-                cx = (hk[i] * gy[jj] - hk[jj] * gy[i]) / det
-                cy = (gx[i] * hk[jj] - gx[jj] * hk[i]) / det
-            else:
-                q = j - (n_cand - 8)
-                if q == 0:
-                    _circle_stationary_one(H[b], g[b], r, unit, coef, roots, radius)
-                if q < 4:
-                    if unit[q].real != unit[q].real:
-                        continue
-                    cx, cy = r * unit[q].real, r * unit[q].imag
-                else:
-                    cx, cy = r * _FIXED_POINTS[q - 4, 0], r * _FIXED_POINTS[q - 4, 1]
-            norm = np.hypot(cx, cy)
-            if not (norm <= disk_lim):
-                continue
-            if norm > r:  # a rounding error outside the disk: pulled onto it
-                s = r / norm
-                cx, cy = cx * s, cy * s
-            f = (cx * H00 + cy * H10 + 2.0 * g0) * cx + (cx * H01 + cy * H11 + 2.0 * g1) * cy
-            if not (f < best):  # cannot win: its feasibility does not matter
-                continue
-            ok = True
-            for i in range(n):
-                if not (gx[i] * cx + gy[i] * cy <= hk[i] + feas_tol):
-                    ok = False
-                    break
-            if ok:
-                best, bx, by = f, cx, cy
-        f_out[b] = best
+        x0x, x0y = (x0[b, 0], x0[b, 1]) if has_x0 else (0.0, 0.0)
+        f, bx, by = _qp2_one(
+            H[b, 0, 0],
+            H[b, 0, 1],
+            H[b, 1, 0],
+            H[b, 1, 1],
+            g[b, 0],
+            g[b, 1],
+            G[b],
+            h[b],
+            m,
+            r,
+            feas_tol,
+            x0x,
+            x0y,
+            has_x0,
+            gx,
+            gy,
+            hk,
+            nk,
+            unit,
+            coef,
+            roots,
+            radius,
+        )
+        f_out[b] = f
         v_out[b, 0] = bx
         v_out[b, 1] = by
 
