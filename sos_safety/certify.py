@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .exceptions import GeometryError, InputError
@@ -32,6 +33,7 @@ from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .geometry3d import Ellipsoid, EllipticCylinder, Polyhedron, Pose3D
 from .kinematics import se2_exp
 from .kinematics3d import se3_exp
+from .qp2d import RO1, RO2, RO3, W2, _njit  # the compile helper and array types only
 
 IDENTITY = Pose2D(0.0, 0.0, 0.0)
 IDENTITY_3D = Pose3D()
@@ -255,17 +257,18 @@ def certify_screw_motions(
     v_hat: np.ndarray,
     theta: float,
     substeps: int | None = None,
+    backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`certify_screw_motion` for ``N`` planar regions and commands at once.
 
     ``A (N, m, 2)``, ``b (N, m)`` (unit rows, padded by repeating a row where regions have fewer
     faces), ``w (N,)``, ``v_hat (N, 2)``. Returns the margins ``(N,)`` and faces ``(N,)`` that
     :func:`certify_screw_motion` returns for each (the twist ``(v_hat, w)`` held for ``theta``,
-    :func:`certify_twists`).
+    :func:`certify_twists`; ``backend`` as there).
     """
     v = np.asarray(v_hat, dtype=float)
     twists = np.concatenate([v, np.asarray(w, dtype=float)[:, None]], axis=1)
-    return certify_twists(robot, A, b, twists, theta, substeps)
+    return certify_twists(robot, A, b, twists, theta, substeps, backend)
 
 
 def certify_twists(
@@ -275,6 +278,7 @@ def certify_twists(
     twists: np.ndarray,
     dt: float,
     substeps: int | None = None,
+    backend: str = "numba",
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`certify_twist` for ``N`` planar regions and twists ``(N, 3)`` at once.
 
@@ -282,8 +286,26 @@ def certify_twists(
     screw matrices), the robot's exact geometry (:func:`planar_slacks`), and with ``substeps``
     the sub-step poses of a rotating twist minus the arc bound of :func:`certify_twist`; a
     translation is certified by its end pose. Returns the margins ``(N,)`` and faces ``(N,)``.
+
+    ``backend="numba"`` (default): one compiled pass (:func:`_twists_kernel`, the same formulas
+    one scenario at a time); ``"numpy"``: the vectorized reference.
     """
+    if backend not in ("numba", "numpy"):
+        raise ValueError(f'backend must be "numba" or "numpy", got {backend!r}')
     twists = np.asarray(twists, dtype=float)
+    if backend == "numba":
+        N = twists.shape[0]
+        out = np.empty((N, 2))
+        _twists_kernel(
+            check_table(robot),
+            np.ascontiguousarray(A, dtype=np.float64),
+            np.ascontiguousarray(b, dtype=np.float64),
+            np.ascontiguousarray(twists, dtype=np.float64),
+            float(dt),
+            0 if substeps is None else int(substeps),
+            out,
+        )
+        return out[:, 0].copy(), out[:, 1].astype(np.int64)
     v, wz = twists[:, :2], twists[:, 2]
     n = 1 if substeps is None else int(substeps)
     k = np.arange(1, n + 1)
@@ -308,3 +330,153 @@ def planar_method(robot: Shape) -> tuple[str, float]:
     if isinstance(robot, Ellipse):
         return "support_function", 0.0
     return "boundary_sampling", sampling_resolution(robot)
+
+
+# --------------------------------------------------------------------------------------------
+# Compiled planar checks: the same geometry as the numpy code above, one scenario at a time.
+#
+# These kernels are the independent check of the controller's compiled fast path: they read only
+# the robot's own geometry (check_table: its vertices, its semi-axes or its boundary samples) and
+# compute each pose by the SE(2) exponential, never the solver's support tables, screw matrices
+# or rows. Results equal the numpy functions above to rounding (tested on random inputs).
+# --------------------------------------------------------------------------------------------
+#: check_table kinds
+_POINTS, _ELLIPSE = 0.0, 1.0
+
+
+def check_table(robot: Shape) -> np.ndarray:
+    """The planar robot's geometry for the compiled checks, one read-only float64 array:
+    ``[kind, resolution, radius, n, data...]``; kind 0: ``n`` points ``(x, y)`` (a polygon's
+    vertices, or a general set's boundary samples with their ``resolution``), kind 1: an
+    ellipse's two semi-axes. Built once per robot and kept on it."""
+    cached = robot.__dict__.get("_check_table")
+    if cached is None:
+        if robot.dim != 2:
+            raise InputError(f"check_table is for planar robots, got a {robot.dim}D robot")
+        if isinstance(robot, Ellipse):
+            head, data = [_ELLIPSE, 0.0, float(robot.radius), 0.0], np.asarray(robot.semi_axes, dtype=float)
+        else:
+            pts = robot.vertices if isinstance(robot, Polygon) else _samples(robot)
+            res = 0.0 if isinstance(robot, Polygon) else sampling_resolution(robot)
+            head, data = [_POINTS, res, float(robot.radius), float(len(pts))], np.asarray(pts, dtype=float)
+        cached = np.ascontiguousarray(np.concatenate([head, data.reshape(-1)]), dtype=np.float64)
+        cached.setflags(write=False)
+        robot.__dict__["_check_table"] = cached
+    return cached
+
+
+@_njit()
+def _n_faces(A: np.ndarray, b: np.ndarray) -> int:
+    """The rows of ``A (m, 2)``, ``b (m,)`` without trailing exact repeats of a row (the padding of
+    stacked regions): a repeated face changes no slack minimum, and its first copy comes first."""
+    m = b.shape[0]
+    while m > 1 and A[m - 1, 0] == A[m - 2, 0] and A[m - 1, 1] == A[m - 2, 1] and b[m - 1] == b[m - 2]:
+        m -= 1
+    return m
+
+
+@_njit()
+def _face_slacks_min(
+    C: np.ndarray, A: np.ndarray, b: np.ndarray, nf: int, c: float, s: float, px: float, py: float
+) -> tuple[float, int]:
+    """``min_i b_i - max_{x in robot} a_i^T (R x + p)`` over the first ``nf`` faces and the first
+    face attaining it (NaN, and its face, if any slack is NaN: np.min / np.argmin), for the pose
+    ``R = [[c, -s], [s, c]]``, ``p = (px, py)``: :func:`face_slacks` / :func:`planar_slacks`."""
+    margin = np.inf
+    face = 0
+    res = C[1]
+    for i in range(nf):
+        a0, a1 = A[i, 0], A[i, 1]
+        if C[0] == _ELLIPSE:
+            d0 = a0 * c + a1 * s  # (A R)_i: R^T a_i
+            d1 = a0 * -s + a1 * c
+            e0, e1 = d0 * C[4], d1 * C[5]
+            sl = (b[i] - (a0 * px + a1 * py)) - np.sqrt(e0 * e0 + e1 * e1)
+        else:
+            mn = np.inf
+            for j in range(int(C[3])):
+                x0, x1 = C[4 + 2 * j], C[5 + 2 * j]
+                z0 = (x0 * c + x1 * -s) + px  # R x + p
+                z1 = (x0 * s + x1 * c) + py
+                v = b[i] - (a0 * z0 + a1 * z1)
+                if not (v >= mn):
+                    mn = v
+                    if v != v:
+                        break
+            sl = mn - res
+        if not (sl >= margin):
+            margin, face = sl, i
+            if sl != sl:
+                break
+    return margin, face
+
+
+@_njit()
+def _se2_pose(vx: float, vy: float, wz: float, dt: float) -> tuple[float, float, float, float]:
+    """``(x, y, cos yaw, sin yaw)`` of :func:`sos_safety.kinematics.se2_exp` (same formulas)."""
+    phi = wz * dt
+    if abs(phi) < 1e-9:
+        a, bb = 1.0 - phi * phi / 6.0, phi / 2.0
+    else:
+        sh = np.sin(0.5 * phi)
+        a, bb = np.sin(phi) / phi, 2.0 * (sh * sh) / phi
+    return (a * vx - bb * vy) * dt, (bb * vx + a * vy) * dt, np.cos(phi), np.sin(phi)
+
+
+@_njit()
+def _twist_margin(
+    C: np.ndarray, A: np.ndarray, b: np.ndarray, nf: int, vx: float, vy: float, wz: float, dt: float, substeps: int
+) -> tuple[float, int]:
+    """:func:`certify_twist` of the twist ``(vx, vy, wz)`` held for ``dt`` (``substeps`` 0: None):
+    its margin and face. A screw step ``(w, v_hat)`` is the twist ``(v_hat, w)`` held for
+    ``theta`` (:func:`certify_screw_motion`)."""
+    if substeps <= 0 or wz == 0.0:
+        x, y, c, s = _se2_pose(vx, vy, wz, dt)
+        return _face_slacks_min(C, A, b, nf, c, s, x, y)
+    step = dt / substeps
+    w_norm = abs(wz)
+    need = 0.5 * (C[2] * (w_norm * step) ** 2 + np.hypot(vx, vy) * w_norm * step * step)
+    worst = np.inf
+    face = 0
+    for k in range(1, substeps + 1):
+        x, y, c, s = _se2_pose(vx, vy, wz, dt * k / substeps)
+        margin, f = _face_slacks_min(C, A, b, nf, c, s, x, y)
+        d = margin - need
+        if k == 1 or not (d >= worst):
+            worst, face = d, f
+            if d != d:
+                break
+    return worst, face
+
+
+@_njit(numba.void(RO1, RO3, RO2, RO2, numba.float64, numba.int64, W2))
+def _twists_kernel(
+    C: np.ndarray, A: np.ndarray, b: np.ndarray, twists: np.ndarray, dt: float, substeps: int, out: np.ndarray
+) -> None:
+    """:func:`certify_twists` into ``out (N, 2)``: margin and face per scenario."""
+    for n in range(A.shape[0]):
+        nf = _n_faces(A[n], b[n])
+        margin, face = _twist_margin(C, A[n], b[n], nf, twists[n, 0], twists[n, 1], twists[n, 2], dt, substeps)
+        out[n, 0] = margin
+        out[n, 1] = face
+
+
+@_njit(numba.void(RO1, RO3, RO2, W2))
+def _starts_kernel(C: np.ndarray, A: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """The certificates of the identity pose (:func:`certify` with no pose) of ``N`` stacked
+    regions into ``out (N, 2)``: margin and face."""
+    for n in range(A.shape[0]):
+        margin, face = _face_slacks_min(C, A[n], b[n], _n_faces(A[n], b[n]), 1.0, 0.0, 0.0, 0.0)
+        out[n, 0] = margin
+        out[n, 1] = face
+
+
+def start_margins(robot: Shape, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Margins ``(N,)`` and faces ``(N,)`` of :func:`certify` (identity pose) for ``N`` stacked
+    planar regions ``A (N, m, 2)``, ``b (N, m)`` (unit rows, padded by repeating a row), by the
+    compiled check (:func:`_starts_kernel`)."""
+    out = np.empty((A.shape[0], 2))
+    _starts_kernel(
+        check_table(robot), np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64), out
+    )
+    return out[:, 0].copy(), out[:, 1].astype(np.int64)
