@@ -26,7 +26,7 @@ from .certificates import SupportEvaluator
 from .certify import sampling_resolution, sweep_margin
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .kinematics import SCREW_W_VALUES, screw_rotation, screw_translation_matrix
-from .qp2d import RO1, RO2, RO3, W1, W2, W3, _njit, _qp2_solve, pinv2, solve_qp2_batch
+from .qp2d import RO1, RO2, RO3, W1, W2, W3, _njit, _qp2_one, _qp2_solve, pinv2, solve_qp2_batch
 
 #: the branch steps of each row block (read-only int64 table)
 I2 = numba.types.Array(numba.int64, 2, "C", readonly=True)
@@ -125,6 +125,43 @@ class ScrewBranches:
         self._Q_p = np.ascontiguousarray(cfg.Q_p, dtype=np.float64)
         self._Q_R = np.ascontiguousarray(cfg.Q_R, dtype=np.float64)
         self._w = np.array(SCREW_W_VALUES)
+        self.tables = self._pack_tables() if self._support_kind != "evaluator" else None
+
+    def _pack_tables(self) -> np.ndarray:
+        """Every table of the compiled branch solve (:func:`_branches_one`) in one read-only
+        float64 array (one argument and a few cache lines per call instead of a dozen arrays):
+        a header ``[kind, S, n_steps, nv, v_limit, feas_tol]`` (kind 0: rotated vertices, 1:
+        ellipse), the offsets of the blocks (``_T_*`` below), then the blocks, each C-order."""
+        blocks = [
+            self._kernel_table,  # (S, 2, nv)
+            self._kernel_M,  # (S, 2, 2)
+            self._step_margin,  # (S,)
+            self._branch_steps.astype(np.float64),  # (3, n_steps)
+            self._QM,  # (3, 2, 2)
+            self._H,
+            self._H_pinv,
+            self._vec_R_end,  # (3, 4)
+            self._Q_p,  # (2, 2)
+            self._Q_R,  # (4, 4)
+            self._M_end_stack,  # (3, 2, 2)
+        ]
+        head = [
+            0.0 if self._support_kind == "vertices" else 1.0,
+            float(len(self._step_margin)),
+            float(self._n_steps),
+            float(self._kernel_table.shape[2]),
+            float(self.v_limit),
+            0.4 * FEASIBILITY_SHRINK,
+        ]
+        offset = len(head) + len(blocks)
+        offsets = []
+        for block in blocks:
+            offsets.append(float(offset))
+            offset += block.size
+        T = np.concatenate([head, offsets] + [np.asarray(x, dtype=np.float64).reshape(-1) for x in blocks])
+        T = np.ascontiguousarray(T, dtype=np.float64)
+        T.setflags(write=False)
+        return T
 
     def constraints(self, region: Polytope) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """``(G, h)`` of every branch: ``G v <= h`` certifies every face (and sub-step)."""
@@ -384,3 +421,106 @@ def _branch_qp_kernel(
     _qp2_solve(Hs, g, G, h, r, feas_tol, x0, True, v_out, J_out)
     for row in range(3 * N):
         J_out[row] = J_out[row] + c[row]
+
+
+# ----------------------------------------------------------------------------------------------
+# One scenario's three branch programs from the packed tables (ScrewBranches.tables): the rows
+# of _branch_rows_kernel and the QPs of _branch_qp_kernel, same formulas, for the compiled fast
+# path of the controller (sos_safety.controller), which checks the result independently.
+# ----------------------------------------------------------------------------------------------
+#: header slots of ScrewBranches.tables: the offsets of its blocks
+_T_TABLE, _T_M, _T_MARGIN, _T_STEPS, _T_QM, _T_H, _T_HP, _T_VECR, _T_QP, _T_QR, _T_MEND = range(6, 17)
+
+
+@_njit()
+def _branches_one(
+    T: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    nf: int,
+    p0: float,
+    p1: float,
+    vec_R_r: np.ndarray,
+    v_out: np.ndarray,
+    J_out: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    scratch: tuple,
+) -> None:
+    """The three branch programs of one scenario (faces ``A[:nf]``, ``b[:nf]``, reference
+    ``p_r = (p0, p1)``, ``vec_R_r (4,)``) into ``v_out (3, 2)`` and ``J_out (3,)`` (NaN and
+    ``inf`` where a branch is infeasible): :meth:`ScrewBranches.solve_arrays`, row for row the
+    formulas of :func:`_branch_rows_kernel` and :func:`_branch_qp_kernel`. ``G (rows, 2)``, ``h``
+    (``rows >= n_steps nf``) and ``scratch`` (the buffers of :func:`sos_safety.qp2d._qp2_one`)
+    are work space."""
+    gx, gy, hk, nk, unit, coef, roots, radius = scratch
+    vertices = T[0] == 0.0
+    n_steps, nv = int(T[2]), int(T[3])
+    r, feas_tol = T[4], T[5]
+    o_tab, o_M, o_mg, o_st = int(T[_T_TABLE]), int(T[_T_M]), int(T[_T_MARGIN]), int(T[_T_STEPS])
+    o_QM, o_H, o_Hp, o_vR = int(T[_T_QM]), int(T[_T_H]), int(T[_T_HP]), int(T[_T_VECR])
+    o_Qp, o_QR = int(T[_T_QP]), int(T[_T_QR])
+    cp = 0.0
+    for j in range(2):
+        cp += (p0 * T[o_Qp + j] + p1 * T[o_Qp + 2 + j]) * (p0 if j == 0 else p1)
+    rows = n_steps * nf
+    for k in range(3):
+        for jstep in range(n_steps):
+            st = int(T[o_st + k * n_steps + jstep])
+            tab = o_tab + st * 2 * nv
+            M = o_M + st * 4
+            for i in range(nf):
+                a0, a1 = A[i, 0], A[i, 1]
+                if vertices:
+                    best = -np.inf
+                    for j in range(nv):
+                        x = a0 * T[tab + j] + a1 * T[tab + nv + j]
+                        if x > best:
+                            best = x
+                    hA = best
+                else:
+                    hA = np.hypot(a0 * T[tab] + a1 * T[tab + 2], a0 * T[tab + 1] + a1 * T[tab + 3])
+                col = jstep * nf + i
+                G[col, 0] = a0 * T[M] + a1 * T[M + 2]
+                G[col, 1] = a0 * T[M + 1] + a1 * T[M + 3]
+                h[col] = b[i] - T[o_mg + st] - hA
+        q = o_QM + 4 * k
+        g0 = -(p0 * T[q] + p1 * T[q + 2])
+        g1 = -(p0 * T[q + 1] + p1 * T[q + 3])
+        q = o_Hp + 4 * k
+        x0x = -(g0 * T[q] + g1 * T[q + 2])
+        x0y = -(g0 * T[q + 1] + g1 * T[q + 3])
+        cR = 0.0
+        for j in range(4):
+            eQ = 0.0
+            for i in range(4):
+                eQ += (T[o_vR + 4 * k + i] - vec_R_r[i]) * T[o_QR + 4 * i + j]
+            cR += eQ * (T[o_vR + 4 * k + j] - vec_R_r[j])
+        q = o_H + 4 * k
+        f, vx, vy = _qp2_one(
+            T[q],
+            T[q + 1],
+            T[q + 2],
+            T[q + 3],
+            g0,
+            g1,
+            G,
+            h,
+            rows,
+            r,
+            feas_tol,
+            x0x,
+            x0y,
+            True,
+            gx,
+            gy,
+            hk,
+            nk,
+            unit,
+            coef,
+            roots,
+            radius,
+        )
+        v_out[k, 0] = vx
+        v_out[k, 1] = vy
+        J_out[k] = f + (cp + cR)

@@ -54,16 +54,22 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
-from .branches import FEASIBILITY_SHRINK, ScrewBranches
+from .branches import _T_MEND, _T_QP, _T_QR, FEASIBILITY_SHRINK, ScrewBranches, _branches_one
 from .certificates import support_evaluator
 from .certify import (
     Certificate,
+    _face_slacks_min,
+    _n_faces,
+    _twist_margin,
     certify,
     certify_screw_motion,
     certify_screw_motions,
     certify_twist,
+    check_dimensions,
+    check_table,
     planar_method,
     planar_slacks,
 )
@@ -74,7 +80,7 @@ from .kinematics import SCREW_W_VALUES, screw_pose, screw_to_twist
 from .kinematics3d import screw_pose3, screw_to_twist3
 from .moment_relaxation import MomentProgram, MomentSolution, lowest_order
 from .program import ACCEPTED_STATUSES
-from .qp2d import solve_qp2
+from .qp2d import RO1, RO2, RO3, W1, W2, _njit, solve_qp2
 
 logger = logging.getLogger(__name__)
 
@@ -97,6 +103,15 @@ OPTIMALITY_TOL_REL = 1e-6
 def optimality_tolerance(bound: float) -> float:
     """How far above the relaxation bound a command's cost may be and still be ``"optimal"``."""
     return OPTIMALITY_TOL_ABS + OPTIMALITY_TOL_REL * abs(bound)
+
+
+def _trusted(cls, **fields):
+    """An instance of the frozen dataclass ``cls`` (no ``__slots__``) with these fields, without
+    running ``__init__``: the fast path's results are computed, finite and of the field types
+    already, and a frozen dataclass's ``__init__`` sets each field by ``object.__setattr__``."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
 
 
 def _psd_matrix(name: str, value: object, sizes: tuple[int, ...]) -> np.ndarray:
@@ -380,6 +395,13 @@ class SafeTwistController:
             self.spatial = None
             self.branches = ScrewBranches(robot, config, self.support)
             self._check_method = planar_method(robot)
+        # The compiled planar fast path (_solve_one_kernel): the branch method with an exact
+        # support table (polygons, ellipse); other robots take the numpy path.
+        self._fast = None
+        if self.spatial is None and self.method == "branch" and self.branches.tables is not None:
+            F = np.array([config.theta, config.omega_max, float(self._substeps or 0)])
+            F.setflags(write=False)
+            self._fast = (self.branches.tables, check_table(robot), F)
 
     @property
     def dim(self) -> int:
@@ -403,20 +425,35 @@ class SafeTwistController:
         """
         t0 = time.perf_counter()
         if self.dim == 2:
-            reference = Pose2D.coerce(reference, "reference")
+            if not isinstance(reference, Pose2D):
+                reference = Pose2D.coerce(reference, "reference")
         else:
             reference = Pose3D.coerce(reference, "reference")
         if not isinstance(region, Polytope):
             raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
+        if self._fast is not None:
+            if region.A.shape[1] != 2:
+                check_dimensions(self.robot, region)  # raises: a 3D region
+            sol = self._solve_fast(reference, region, None, t0)
+            if sol is not None:
+                return sol
+            return self._solve_from(reference, region, certify(self.robot, region), t0, fast=False)
         return self._solve_from(reference, region, certify(self.robot, region), t0)
 
-    def _solve_from(self, reference, region: Polytope, start: Certificate, t0: float) -> Solution:
+    def _solve_from(
+        self, reference, region: Polytope, start: Certificate, t0: float, fast: bool = True
+    ) -> Solution:
         """:meth:`solve` after validation, given the start pose's certificate ``start`` (so that a
-        caller that has already certified the start, the safety filter, does not pay it twice)."""
+        caller that has already certified the start, the safety filter, does not pay it twice).
+        ``fast=False``: the numpy path even where the compiled one exists (the reference)."""
         if not start.contained:
             return self._zero(reference, start, "unsafe_start", t0, {"start_margin": start.margin})
         if self.spatial is not None:
             return self._solve_spatial(reference, region, start, t0)
+        if fast and self._fast is not None:
+            sol = self._solve_fast(reference, region, start.margin, t0)
+            if sol is not None:
+                return sol
         try:
             if self.method == "branch":
                 w, v, status, extras = self._solve_branch(reference, region)
@@ -434,6 +471,64 @@ class SafeTwistController:
             extras["rejected_margin"] = cert.margin
             return self._zero(reference, start, "stopped", t0, extras)
         return self._make(w, v, reference, cert, status, t0, extras)
+
+    def _call_fast(self, kernel, A: np.ndarray, b: np.ndarray, *args) -> bool:
+        """Run a fast-path kernel; arrays its compiled signature does not take (another layout or
+        dtype) are copied once. ``False`` (logged) where it raises even then: the caller then
+        takes the numpy path, which stops safely if the solver fails there too."""
+        T, C, F = self._fast
+        try:
+            kernel(T, C, F, A, b, *args)
+            return True
+        except Exception:
+            pass
+        try:
+            kernel(T, C, F, np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64), *args)
+            return True
+        except Exception:
+            logger.exception("compiled planar fast path raised; taking the numpy path")
+            return False
+
+    def _solve_fast(self, reference: Pose2D, region: Polytope, start_margin: float | None, t0: float):
+        """The planar fast path: one compiled call (:func:`_solve_one_kernel`) and the
+        :class:`Solution` built from its output row; ``None`` where the kernel raised."""
+        out = np.empty(_N_OUT)
+        given = start_margin is not None
+        sm = start_margin if given else 0.0
+        if not self._call_fast(
+            _solve_one_kernel, region.A, region.b, reference.x, reference.y, reference.yaw, given, sm, out
+        ):
+            return None
+        return self._fast_solution(out.tolist(), out[_O_TWIST : _O_TWIST + 3], out[_O_V : _O_V + 2], t0)
+
+    def _fast_solution(self, vals: list, twist: np.ndarray, v_hat: np.ndarray, t0: float | None) -> Solution:
+        """The :class:`Solution` of one output row of the fast path (``vals``: the row as floats;
+        ``twist`` and ``v_hat``: arrays of its twist and ``v_hat``), built without re-validating
+        what the kernel computed (:func:`_trusted`); ``t0 None``: ``solve_time`` is set later."""
+        code = vals[_O_STATUS]
+        if code == 2.0:
+            extras = {"start_margin": vals[_O_START]}
+        else:
+            extras = {"branch_costs": {0: vals[_O_BRANCH], 1: vals[_O_BRANCH + 1], -1: vals[_O_BRANCH + 2]}}
+            if vals[_O_REJECTED]:
+                logger.warning(
+                    "command failed the independent check (margin %.3g m); stopping", vals[_O_CHECK]
+                )
+                extras["rejected_margin"] = vals[_O_CHECK]
+        return _trusted(
+            Solution,
+            twist=twist,
+            pose=_trusted(Pose2D, x=vals[_O_POSE], y=vals[_O_POSE + 1], yaw=vals[_O_POSE + 2]),
+            cost=vals[_O_COST],
+            certified=code != 2.0,
+            status=_FAST_STATUSES[int(code)],
+            solve_time=0.0 if t0 is None else time.perf_counter() - t0,
+            w=int(vals[_O_W]),
+            v_hat=v_hat,
+            margin=vals[_O_MARGIN],
+            method="branch",
+            extras=extras,
+        )
 
     def _solve_spatial(self, reference: Pose3D, region: Polytope, start: Certificate, t0: float) -> Solution:
         try:
@@ -542,7 +637,36 @@ class SafeTwistController:
 
     def _solve_batch_planar(self, refs: list[Pose2D], regions: list[Polytope], t0: float) -> list[Solution]:
         A, b = self._stack_regions(regions)
+        if self._fast is not None:
+            xyy = np.array([(r.x, r.y, r.yaw) for r in refs])
+            sols = self._solve_batch_fast(xyy, A, b, None, t0)
+            if sols is not None:
+                return sols
         return self._solve_batch_from(refs, A, b, self._start_certificates(A, b), t0)
+
+    def _solve_batch_fast(
+        self, xyy: np.ndarray, A: np.ndarray, b: np.ndarray, start_margin: np.ndarray | None, t0: float
+    ) -> list[Solution] | None:
+        """The batched planar fast path: one compiled call (:func:`_solve_batch_kernel`) for the
+        references ``xyy (N, 3)`` and stacked regions, then a :class:`Solution` per row;
+        ``start_margin (N,)``: the start certificates' margins where the caller has them (all
+        ``>= 0``). ``None`` where the kernel raised."""
+        N = len(xyy)
+        out = np.empty((N, _N_OUT))
+        given = start_margin is not None
+        sm = np.ascontiguousarray(start_margin, dtype=np.float64) if given else _NO_STARTS
+        if not self._call_fast(_solve_batch_kernel, A, b, np.ascontiguousarray(xyy, dtype=np.float64), given, sm, out):
+            return None
+        twists = list(out[:, _O_TWIST : _O_TWIST + 3].copy())
+        v_hats = list(out[:, _O_V : _O_V + 2].copy())
+        sols = [
+            self._fast_solution(row, tw, v, None)
+            for row, tw, v in zip(out.tolist(), twists, v_hats, strict=True)
+        ]
+        per = (time.perf_counter() - t0) / N
+        for sol in sols:
+            sol.__dict__["solve_time"] = per  # frozen dataclass: set once, before it is returned
+        return sols
 
     def _solve_batch_from(
         self,
@@ -598,18 +722,22 @@ class SafeTwistController:
             object.__setattr__(sol, "solve_time", per)  # frozen dataclass: set once, before it is returned
         return out
 
-    def _batch_core(self, A: np.ndarray, b: np.ndarray, xycs: np.ndarray, start_margin: np.ndarray) -> _BatchCore:
+    def _batch_core(
+        self, A: np.ndarray, b: np.ndarray, xycs: np.ndarray, start_margin: np.ndarray, backend: str = "numba"
+    ) -> _BatchCore:
         """The vectorized planar solve of ``N`` stacked scenarios: the branch programs, the best
         branch per scenario (the first minimum: the tie-breaking of ``min()`` in
         :meth:`_solve_branch`), the independent check of every command, and the reached poses,
         twists and costs of those that pass. ``xycs (N, 4)``: ``(x, y, cos yaw, sin yaw)`` of
-        the references; ``start_margin (N,)``: the start certificates' margins."""
+        the references; ``start_margin (N,)``: the start certificates' margins. The numpy path
+        of the batched solves (robots without an exact support table, and the reference of the
+        compiled path with ``backend="numpy"``: the branch programs and the check in numpy)."""
         N = len(xycs)
         p_r = xycs[:, :2]
         vec_R_r = xycs[:, [2, 3, 3, 2]] * np.array([1.0, 1.0, -1.0, 1.0])  # column-major vec R
         core = _BatchCore(N)
         try:
-            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r)
+            v, costs = self.branches.solve_arrays(A, b, p_r, vec_R_r, backend)
         except Exception:  # never let a solver failure escape into the control loop
             logger.exception("batched solver raised; stopping")
             core.error = True
@@ -621,7 +749,9 @@ class SafeTwistController:
         if not len(found):
             return core
         w_f, v_f = self.branches._w[best[found]], v[found, best[found]]
-        margins, _ = certify_screw_motions(self.robot, A[found], b[found], w_f, v_f, self.config.theta, self._substeps)
+        margins, _ = certify_screw_motions(
+            self.robot, A[found], b[found], w_f, v_f, self.config.theta, self._substeps, backend
+        )
         core.check_margin[found] = margins
         passed = margins >= 0.0
         for m in margins[~passed].tolist():
@@ -641,7 +771,9 @@ class SafeTwistController:
         core.cost[idx] = self._pose_costs(core.P[idx], core.yaw[idx], p_r[idx], vec_R_r[idx])
         return core
 
-    def solve_batch_arrays(self, references: np.ndarray, A: np.ndarray, b: np.ndarray) -> BatchSolution:
+    def solve_batch_arrays(
+        self, references: np.ndarray, A: np.ndarray, b: np.ndarray, backend: str = "numba"
+    ) -> BatchSolution:
         """:meth:`solve_batch` on arrays, with the results as arrays: no object per scenario.
 
         For sweeps and vectorized training where the regions are arrays already. ``references``
@@ -652,6 +784,12 @@ class SafeTwistController:
         scenario (twist, ``w``, ``v_hat``, cost, status, certified, margin; tested to 1e-9);
         planar robots with the ``"branch"`` method only.
 
+        ``backend="numba"`` (default): one compiled call (:func:`_solve_batch_kernel`: start
+        certificates, branch programs, best branch, independent check, poses, twists and costs)
+        for robots with an exact support table (polygons, ellipse), else the numpy path;
+        ``"numpy"``: the numpy path (:meth:`_batch_core` with the numpy branch programs and
+        check), the reference the compiled one is tested against.
+
         Raises:
             InputError: shapes that do not match, NaN or inf, a zero row of ``A``.
             ConfigError: a 3D robot or the ``"moment"`` method.
@@ -659,6 +797,8 @@ class SafeTwistController:
         t0 = time.perf_counter()
         if self.dim != 2 or self.method != "branch":
             raise ConfigError('solve_batch_arrays is for planar robots with method "branch" (or "auto")')
+        if backend not in ("numba", "numpy"):
+            raise ValueError(f'backend must be "numba" or "numpy", got {backend!r}')
         try:
             refs = np.asarray(references, dtype=float)
             A = np.asarray(A, dtype=float)
@@ -676,10 +816,24 @@ class SafeTwistController:
         if np.any(norms == 0.0):
             raise InputError("A has a zero row: every face needs a normal")
         A, b = A / norms[..., None], b / norms
+        if backend == "numba" and self._fast is not None:
+            out = np.empty((N, _N_OUT))
+            if self._call_fast(_solve_batch_kernel, A, b, np.ascontiguousarray(refs), False, _NO_STARTS, out):
+                code = out[:, _O_STATUS].astype(np.int64)
+                return BatchSolution(
+                    twist=out[:, _O_TWIST : _O_TWIST + 3].copy(),
+                    w=out[:, _O_W].astype(np.int64),
+                    v_hat=out[:, _O_V : _O_V + 2].copy(),
+                    cost=out[:, _O_COST].copy(),
+                    certified=code != 2,
+                    status=_FAST_STATUS_ARRAY[code],
+                    margin=out[:, _O_MARGIN].copy(),
+                    solve_time=(time.perf_counter() - t0) / max(N, 1),
+                )
         eye = np.broadcast_to(np.eye(2), (N, 1, 2, 2))
         start_margin = planar_slacks(self.robot, A, b, eye, np.zeros((N, 1, 2)))[:, 0].min(axis=1)
         xycs = np.column_stack([refs[:, :2], np.cos(refs[:, 2]), np.sin(refs[:, 2])])
-        core = self._batch_core(A, b, xycs, start_margin)
+        core = self._batch_core(A, b, xycs, start_margin, backend)
         started = start_margin >= 0.0
         moving = core.moving
         # The zero twist where nothing moves: the reached pose is the start (cost to the reference).
@@ -868,3 +1022,181 @@ class SafeTwistController:
         if self.dim == 3:
             return self._make(np.zeros(3), np.zeros(3), reference, start, status, t0, extras)
         return self._make(0, np.zeros(2), reference, start, status, t0, extras)
+
+
+# ----------------------------------------------------------------------------------------------
+# The compiled planar fast path: one call per solve (or per batch) after validation.
+#
+# Per scenario, in the order of SafeTwistController._solve_from: the start certificate (the
+# independent check's code, sos_safety.certify._face_slacks_min), the three branch programs (the
+# solver's code, sos_safety.branches._branches_one), the best branch (the first minimum), the
+# independent check of its command (sos_safety.certify._twist_margin: the SE(2) exponential and
+# the robot's own geometry, nothing of the solver's tables), then the reached pose, the twist
+# and the cost. The numpy path above (_solve_from with fast=False, _batch_core) computes the same
+# formulas; the tests hold the two together to rounding.
+# ----------------------------------------------------------------------------------------------
+#: Slots of one scenario's output row (_fast_scenario).
+_O_TWIST, _O_W, _O_V, _O_COST, _O_MARGIN, _O_STATUS = 0, 3, 4, 6, 7, 8
+_O_POSE, _O_BRANCH, _O_START, _O_START_FACE, _O_CHECK, _O_CHECK_FACE, _O_REJECTED = 9, 12, 15, 16, 17, 18, 19
+_N_OUT = 20
+#: _O_STATUS codes, indices into _FAST_STATUSES
+_FAST_STATUSES = ("optimal", "stopped", "unsafe_start")
+_FAST_STATUS_ARRAY = np.array(_FAST_STATUSES)
+_NO_STARTS = np.zeros(0)
+_NO_STARTS.setflags(write=False)
+
+
+@_njit()
+def _pose_cost_at(
+    T: np.ndarray, px: float, py: float, yaw: float, x: float, y: float, c_r: float, s_r: float
+) -> float:
+    """``J`` of the reached pose ``(px, py, yaw)`` against the reference ``(x, y)``, rotation
+    ``[[c_r, -s_r], [s_r, c_r]]``: :meth:`SafeTwistController._pose_cost` (``Q_p``, ``Q_R`` from
+    the solver's packed tables)."""
+    o_Qp, o_QR = int(T[_T_QP]), int(T[_T_QR])
+    c, s = np.cos(yaw), np.sin(yaw)
+    e0, e1 = px - x, py - y
+    r0, r1, r2, r3 = c - c_r, s - s_r, -s - -s_r, c - c_r  # column-major vec R - vec R_r
+    J = (e0 * T[o_Qp] + e1 * T[o_Qp + 2]) * e0 + (e0 * T[o_Qp + 1] + e1 * T[o_Qp + 3]) * e1
+    JR = 0.0
+    for j in range(4):
+        t = r0 * T[o_QR + j] + r1 * T[o_QR + 4 + j] + r2 * T[o_QR + 8 + j] + r3 * T[o_QR + 12 + j]
+        JR += t * (r0 if j == 0 else r1 if j == 1 else r2 if j == 2 else r3)
+    return J + JR
+
+
+@_njit()
+def _fast_scratch(rows: int) -> tuple:
+    """Work space of _fast_scenario for regions of up to ``rows`` branch rows."""
+    qp = (
+        np.empty(rows),
+        np.empty(rows),
+        np.empty(rows),
+        np.empty(rows),
+        np.empty(4, dtype=np.complex128),
+        np.empty(5, dtype=np.complex128),
+        np.empty(4, dtype=np.complex128),
+        np.empty(4),
+    )
+    return np.empty((rows, 2)), np.empty(rows), np.empty(4), np.empty((3, 2)), np.empty(3), qp
+
+
+@_njit()
+def _fast_scenario(
+    T: np.ndarray,
+    C: np.ndarray,
+    F: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    x: float,
+    y: float,
+    yaw: float,
+    given: bool,
+    start_margin: float,
+    out: np.ndarray,
+    work: tuple,
+) -> None:
+    """One planar scenario of the fast path into ``out (_N_OUT,)``. ``T``: the solver's tables
+    (:attr:`ScrewBranches.tables`); ``C``: the robot's check table
+    (:func:`sos_safety.certify.check_table`); ``F = (theta, omega_max, substeps or 0)``;
+    ``given``: ``start_margin`` is the start certificate's margin (else it is computed)."""
+    G, h, vR, v, J, qp = work
+    theta, omega_max, substeps = F[0], F[1], int(F[2])
+    nf = _n_faces(A, b)
+    c_r, s_r = np.cos(yaw), np.sin(yaw)
+    if given:
+        sm, sf = start_margin, -1
+    else:
+        sm, sf = _face_slacks_min(C, A, b, nf, 1.0, 0.0, 0.0, 0.0)
+    # the zero twist (the stop), replaced below by a certified moving command
+    for i in range(_N_OUT):
+        out[i] = 0.0
+    out[_O_COST] = _pose_cost_at(T, 0.0, 0.0, 0.0, x, y, c_r, s_r)
+    out[_O_MARGIN] = sm
+    out[_O_START] = sm
+    out[_O_START_FACE] = sf
+    out[_O_CHECK] = np.nan
+    out[_O_CHECK_FACE] = -1
+    for k in range(3):
+        out[_O_BRANCH + k] = np.nan
+    if not (sm >= 0.0):  # the robot is not inside now
+        out[_O_STATUS] = 2
+        return
+    out[_O_STATUS] = 1
+    vR[0], vR[1], vR[2], vR[3] = c_r, s_r, -s_r, c_r
+    _branches_one(T, A, b, nf, x, y, vR, v, J, G, h, qp)
+    best = 0
+    for k in range(3):
+        out[_O_BRANCH + k] = J[k]
+        if J[k] < J[best]:
+            best = k
+    if not np.isfinite(J[best]):  # no branch is feasible: stop
+        return
+    w = 0.0 if best == 0 else (1.0 if best == 1 else -1.0)  # SCREW_W_VALUES
+    v0, v1 = v[best, 0], v[best, 1]
+    cm, cf = _twist_margin(C, A, b, nf, v0, v1, w, theta, substeps)
+    out[_O_CHECK] = cm
+    out[_O_CHECK_FACE] = cf
+    if not (cm >= 0.0):  # the command failed the independent check: stop
+        out[_O_REJECTED] = 1.0
+        return
+    o = int(T[_T_MEND]) + 4 * best
+    px = T[o] * v0 + T[o + 1] * v1
+    py = T[o + 2] * v0 + T[o + 3] * v1
+    out[_O_TWIST] = omega_max * v0
+    out[_O_TWIST + 1] = omega_max * v1
+    out[_O_TWIST + 2] = omega_max * w
+    out[_O_W] = w
+    out[_O_V] = v0
+    out[_O_V + 1] = v1
+    out[_O_POSE] = px
+    out[_O_POSE + 1] = py
+    out[_O_POSE + 2] = w * theta
+    out[_O_COST] = _pose_cost_at(T, px, py, w * theta, x, y, c_r, s_r)
+    out[_O_MARGIN] = cm
+    out[_O_STATUS] = 0
+
+
+@_njit(
+    numba.void(
+        RO1, RO1, RO1, RO2, RO1, numba.float64, numba.float64, numba.float64, numba.boolean, numba.float64, W1
+    )
+)
+def _solve_one_kernel(
+    T: np.ndarray,
+    C: np.ndarray,
+    F: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    x: float,
+    y: float,
+    yaw: float,
+    given: bool,
+    start_margin: float,
+    out: np.ndarray,
+) -> None:
+    """:meth:`SafeTwistController.solve` of one planar scenario, region ``A (m, 2)``, ``b (m,)``,
+    reference ``(x, y, yaw)``, into ``out (_N_OUT,)`` (see _fast_scenario)."""
+    work = _fast_scratch(int(T[2]) * b.shape[0])
+    _fast_scenario(T, C, F, A, b, x, y, yaw, given, start_margin, out, work)
+
+
+@_njit(numba.void(RO1, RO1, RO1, RO3, RO2, RO2, numba.boolean, RO1, W2))
+def _solve_batch_kernel(
+    T: np.ndarray,
+    C: np.ndarray,
+    F: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    refs: np.ndarray,
+    given: bool,
+    start_margins: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`_solve_one_kernel` for ``N`` stacked regions ``A (N, m, 2)``, ``b (N, m)`` (padded by
+    repeating a row: the repeats are skipped, see sos_safety.certify._n_faces) and references
+    ``refs (N, 3)``, into ``out (N, _N_OUT)``; ``start_margins (N,)`` where ``given``."""
+    work = _fast_scratch(int(T[2]) * b.shape[1])
+    for n in range(b.shape[0]):
+        sm = start_margins[n] if given else 0.0
+        _fast_scenario(T, C, F, A[n], b[n], refs[n, 0], refs[n, 1], refs[n, 2], given, sm, out[n], work)

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sos_safety.action_filter as action_filter
+import sos_safety.controller as controller_module
 from sos_safety import (
     ActionCertifier,
     ControllerConfig,
@@ -578,6 +579,7 @@ def test_exception_inside_the_controllers_solver_is_reported_as_failed(monkeypat
     robot = Polygon.rectangle()
     cert = ActionCertifier(robot, CONFIGS["env10hz"], pass_through=False)
     monkeypatch.setattr(cert.controller.branches, "solve", _raise)
+    monkeypatch.setattr(controller_module, "_solve_one_kernel", _raise)  # the compiled path's solve
     res = cert(BOX, [0.3, 0.0, 0.5])
     assert res.status == "failed" and res.certified
     np.testing.assert_array_equal(res.action, np.zeros(3))

@@ -39,6 +39,7 @@ from sos_safety import (
     certify,
     certify_twist,
 )
+from sos_safety import controller as controller_module
 from sos_safety.certificates import support_evaluator
 from sos_safety.certify import certify_twists
 from sos_safety.scenarios import named_shapes, random_region, superellipse
@@ -186,6 +187,7 @@ def test_solver_failure_inside_the_batch_stops_every_scenario_safely(monkeypatch
         raise RuntimeError("solver exploded")
 
     monkeypatch.setattr(ctrl.branches, "solve_arrays", boom)
+    monkeypatch.setattr(controller_module, "_solve_batch_kernel", boom)  # the compiled path's solve
     for region, sol in zip(regions, ctrl.solve_batch(refs, regions), strict=True):
         assert np.all(sol.twist == 0)
         start = certify(ctrl.robot, region)

@@ -17,6 +17,7 @@ from sos_safety import (
     SafeTwistController,
     se2_exp,
 )
+from sos_safety import controller as controller_module
 from sos_safety.scenarios import named_shapes, random_region, scenarios, superellipse
 
 from .truth import contained, exact_optimum, rot
@@ -214,5 +215,6 @@ def test_solver_failure_stops_safely(monkeypatch):
         raise RuntimeError("solver exploded")
 
     monkeypatch.setattr(ctrl.branches, "solve", boom)
+    monkeypatch.setattr(controller_module, "_solve_one_kernel", boom)  # the compiled path's solve
     sol = ctrl.solve(Pose2D(1, 0, 0), region)
     assert sol.status == "stopped" and sol.certified and np.all(sol.twist == 0)
