@@ -38,8 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .certify import certify, certify_twist, certify_twists
-from .controller import ControllerConfig, SafeTwistController, Solution
+from .certify import certify, certify_twist, certify_twists, start_margins
+from .controller import ControllerConfig, SafeTwistController, Solution, _trusted
 from .exceptions import InputError
 from .geometry import Polytope, Shape
 from .kinematics import se2_exp
@@ -214,34 +214,50 @@ class ActionCertifier:
         cfg = self.config
         ctrl = self.controller
         A, b = ctrl._stack_regions(regions)
-        starts = ctrl._start_certificates(A, b)
+        fast = ctrl._fast is not None  # the compiled planar path (exact support tables)
+        if fast:  # the start certificates by the compiled check (sos_safety.certify.start_margins)
+            start_margin, _ = start_margins(self.robot, A, b)
+            starts = None
+        else:
+            starts = ctrl._start_certificates(A, b)
+            start_margin = np.array([s.margin for s in starts])
         P = np.array(props)
         out: list[FilterResult | None] = [None] * len(regions)
+        started = start_margin >= 0.0
         if self.pass_through:
-            ok = np.array([s.contained for s in starts])
-            idx = np.flatnonzero(ok)
+            idx = np.flatnonzero(started)
             if len(idx):
                 margins, _ = certify_twists(self.robot, A[idx], b[idx], P[idx], cfg.dt, self._substeps)
                 for k, margin in zip(idx.tolist(), margins.tolist(), strict=True):
                     if margin >= 0.0 and margin >= cfg.margin:
                         out[k] = self._result(props[k], props[k], True, "passed", t0, margin, None)
         rest = [k for k, r in enumerate(out) if r is None]
-        if rest:
+        if not rest:
+            return out
+        sols = None
+        if fast:  # the references exp(dt V) of the proposals; one compiled solve for all of them
+            xyy = np.array([se2_exp(props[k], cfg.dt).as_array() for k in rest])
+            sols = ctrl._solve_batch_fast(xyy, A[rest], b[rest], start_margin[rest], t0)
+            if sols is None:  # the compiled solve raised: the numpy path below
+                starts = ctrl._start_certificates(A, b)
+        if sols is None:
             refs = [se2_exp(props[k], cfg.dt) for k in rest]
             if ctrl.method == "branch":
                 sols = ctrl._solve_batch_from(refs, A[rest], b[rest], [starts[k] for k in rest], t0)
             else:  # the moment relaxation is not vectorized
                 sols = [ctrl._solve_from(r, regions[k], starts[k], t0) for r, k in zip(refs, rest, strict=True)]
-            for k, sol in zip(rest, sols, strict=True):
-                status = "failed" if "error" in sol.extras else sol.status
-                out[k] = self._result(sol.twist, props[k], sol.certified, status, t0, sol.margin, sol)
+        for k, sol in zip(rest, sols, strict=True):
+            status = "failed" if "error" in sol.extras else sol.status
+            out[k] = self._result(sol.twist, props[k], sol.certified, status, t0, sol.margin, sol)
         return out
 
     @staticmethod
     def _result(action, proposed, certified, status, t0, margin, solution) -> FilterResult:
         action = np.asarray(action, dtype=float)
-        correction = float(np.linalg.norm(action - proposed))
-        return FilterResult(
+        d = action - proposed
+        correction = math.sqrt(d.dot(d))  # np.linalg.norm of a vector, without its dispatch
+        return _trusted(
+            FilterResult,
             action=action,
             proposed=proposed,
             active=bool(correction > 0.0),
