@@ -105,12 +105,13 @@ def optimality_tolerance(bound: float) -> float:
     return OPTIMALITY_TOL_ABS + OPTIMALITY_TOL_REL * abs(bound)
 
 
-def _trusted(cls, **fields):
-    """An instance of the frozen dataclass ``cls`` (no ``__slots__``) with these fields, without
-    running ``__init__``: the fast path's results are computed, finite and of the field types
-    already, and a frozen dataclass's ``__init__`` sets each field by ``object.__setattr__``."""
+def _trusted(cls, fields: dict):
+    """An instance of the frozen dataclass ``cls`` (no ``__slots__``) whose fields are the dict
+    ``fields`` (every field, by name), without running ``__init__``: for results that are computed,
+    finite and of the field types already (the fast path's), where ``__init__`` would only set each
+    field by ``object.__setattr__`` (and ``Pose2D`` re-check that its numbers are finite)."""
     obj = object.__new__(cls)
-    obj.__dict__.update(fields)
+    object.__setattr__(obj, "__dict__", fields)
     return obj
 
 
@@ -431,13 +432,19 @@ class SafeTwistController:
             reference = Pose3D.coerce(reference, "reference")
         if not isinstance(region, Polytope):
             raise InputError(f"region must be a sos_safety.Polytope, got {type(region).__name__}")
-        if self._fast is not None:
-            if region.A.shape[1] != 2:
+        fast = self._fast
+        if fast is not None:  # the compiled planar path: one call, then the Solution from its row
+            A, b = region.A, region.b
+            if A.shape[1] != 2:
                 check_dimensions(self.robot, region)  # raises: a 3D region
-            sol = self._solve_fast(reference, region, None, t0)
-            if sol is not None:
-                return sol
-            return self._solve_from(reference, region, certify(self.robot, region), t0, fast=False)
+            out = np.empty(_N_OUT)
+            args = (reference.x, reference.y, reference.yaw, False, 0.0, out)
+            try:
+                _solve_one_kernel(fast[0], fast[1], fast[2], A, b, *args)
+            except Exception:
+                if not self._retry_fast(_solve_one_kernel, A, b, *args):
+                    return self._solve_from(reference, region, certify(self.robot, region), t0, fast=False)
+            return self._fast_solution(out.tolist(), out[_O_TWIST : _O_TWIST + 3], out[_O_V : _O_V + 2], t0)
         return self._solve_from(reference, region, certify(self.robot, region), t0)
 
     def _solve_from(
@@ -450,10 +457,11 @@ class SafeTwistController:
             return self._zero(reference, start, "unsafe_start", t0, {"start_margin": start.margin})
         if self.spatial is not None:
             return self._solve_spatial(reference, region, start, t0)
-        if fast and self._fast is not None:
-            sol = self._solve_fast(reference, region, start.margin, t0)
-            if sol is not None:
-                return sol
+        if fast and self._fast is not None:  # the compiled path, with the start given
+            out = np.empty(_N_OUT)
+            args = (reference.x, reference.y, reference.yaw, True, start.margin, out)
+            if self._retry_fast(_solve_one_kernel, region.A, region.b, *args, first=True):
+                return self._fast_solution(out.tolist(), out[_O_TWIST : _O_TWIST + 3], out[_O_V : _O_V + 2], t0)
         try:
             if self.method == "branch":
                 w, v, status, extras = self._solve_branch(reference, region)
@@ -472,34 +480,24 @@ class SafeTwistController:
             return self._zero(reference, start, "stopped", t0, extras)
         return self._make(w, v, reference, cert, status, t0, extras)
 
-    def _call_fast(self, kernel, A: np.ndarray, b: np.ndarray, *args) -> bool:
-        """Run a fast-path kernel; arrays its compiled signature does not take (another layout or
-        dtype) are copied once. ``False`` (logged) where it raises even then: the caller then
-        takes the numpy path, which stops safely if the solver fails there too."""
+    def _retry_fast(self, kernel, A: np.ndarray, b: np.ndarray, *args, first: bool = False) -> bool:
+        """Run a fast-path kernel (``first``: try the arrays as they are first) after it raised, on
+        C-contiguous float64 copies of the region's arrays (another layout or dtype: its compiled
+        signature takes only those). ``False`` (logged) where it raises even then: the caller
+        then takes the numpy path, which stops safely if the solver fails there too."""
         T, C, F = self._fast
-        try:
-            kernel(T, C, F, A, b, *args)
-            return True
-        except Exception:
-            pass
+        if first:
+            try:
+                kernel(T, C, F, A, b, *args)
+                return True
+            except Exception:
+                pass
         try:
             kernel(T, C, F, np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64), *args)
             return True
         except Exception:
             logger.exception("compiled planar fast path raised; taking the numpy path")
             return False
-
-    def _solve_fast(self, reference: Pose2D, region: Polytope, start_margin: float | None, t0: float):
-        """The planar fast path: one compiled call (:func:`_solve_one_kernel`) and the
-        :class:`Solution` built from its output row; ``None`` where the kernel raised."""
-        out = np.empty(_N_OUT)
-        given = start_margin is not None
-        sm = start_margin if given else 0.0
-        if not self._call_fast(
-            _solve_one_kernel, region.A, region.b, reference.x, reference.y, reference.yaw, given, sm, out
-        ):
-            return None
-        return self._fast_solution(out.tolist(), out[_O_TWIST : _O_TWIST + 3], out[_O_V : _O_V + 2], t0)
 
     def _fast_solution(self, vals: list, twist: np.ndarray, v_hat: np.ndarray, t0: float | None) -> Solution:
         """The :class:`Solution` of one output row of the fast path (``vals``: the row as floats;
@@ -511,23 +509,24 @@ class SafeTwistController:
         else:
             extras = {"branch_costs": {0: vals[_O_BRANCH], 1: vals[_O_BRANCH + 1], -1: vals[_O_BRANCH + 2]}}
             if vals[_O_REJECTED]:
-                logger.warning(
-                    "command failed the independent check (margin %.3g m); stopping", vals[_O_CHECK]
-                )
+                logger.warning("command failed the independent check (margin %.3g m); stopping", vals[_O_CHECK])
                 extras["rejected_margin"] = vals[_O_CHECK]
+        pose = _trusted(Pose2D, {"x": vals[_O_POSE], "y": vals[_O_POSE + 1], "yaw": vals[_O_POSE + 2]})
         return _trusted(
             Solution,
-            twist=twist,
-            pose=_trusted(Pose2D, x=vals[_O_POSE], y=vals[_O_POSE + 1], yaw=vals[_O_POSE + 2]),
-            cost=vals[_O_COST],
-            certified=code != 2.0,
-            status=_FAST_STATUSES[int(code)],
-            solve_time=0.0 if t0 is None else time.perf_counter() - t0,
-            w=int(vals[_O_W]),
-            v_hat=v_hat,
-            margin=vals[_O_MARGIN],
-            method="branch",
-            extras=extras,
+            {
+                "twist": twist,
+                "pose": pose,
+                "cost": vals[_O_COST],
+                "certified": code != 2.0,
+                "status": _FAST_STATUSES[int(code)],
+                "solve_time": 0.0 if t0 is None else time.perf_counter() - t0,
+                "w": int(vals[_O_W]),
+                "v_hat": v_hat,
+                "margin": vals[_O_MARGIN],
+                "method": "branch",
+                "extras": extras,
+            },
         )
 
     def _solve_spatial(self, reference: Pose3D, region: Polytope, start: Certificate, t0: float) -> Solution:
@@ -655,7 +654,8 @@ class SafeTwistController:
         out = np.empty((N, _N_OUT))
         given = start_margin is not None
         sm = np.ascontiguousarray(start_margin, dtype=np.float64) if given else _NO_STARTS
-        if not self._call_fast(_solve_batch_kernel, A, b, np.ascontiguousarray(xyy, dtype=np.float64), given, sm, out):
+        xyy = np.ascontiguousarray(xyy, dtype=np.float64)
+        if not self._retry_fast(_solve_batch_kernel, A, b, xyy, given, sm, out, first=True):
             return None
         twists = list(out[:, _O_TWIST : _O_TWIST + 3].copy())
         v_hats = list(out[:, _O_V : _O_V + 2].copy())
@@ -818,7 +818,8 @@ class SafeTwistController:
         A, b = A / norms[..., None], b / norms
         if backend == "numba" and self._fast is not None:
             out = np.empty((N, _N_OUT))
-            if self._call_fast(_solve_batch_kernel, A, b, np.ascontiguousarray(refs), False, _NO_STARTS, out):
+            refs = np.ascontiguousarray(refs)
+            if self._retry_fast(_solve_batch_kernel, A, b, refs, False, _NO_STARTS, out, first=True):
                 code = out[:, _O_STATUS].astype(np.int64)
                 return BatchSolution(
                     twist=out[:, _O_TWIST : _O_TWIST + 3].copy(),
