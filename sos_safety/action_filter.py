@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .certify import certify, certify_twist, certify_twists, start_margins
+from .certify import certify, certify_twist, certify_twists, se2_exp_batch, start_margins
 from .controller import ControllerConfig, SafeTwistController, Solution, _trusted
 from .exceptions import InputError
 from .geometry import Polytope, Shape
@@ -190,18 +190,21 @@ class ActionCertifier:
             raise InputError(f"certify_batch got {arr.shape[0]} twists but {len(regions)} regions")
         if self.dim == 3:  # the 3D program is not vectorized: one call each
             return [self(region, a) for region, a in zip(regions, arr, strict=True)]
-        props = [_as_twist(a) for a in arr]
-        if self.low is not None:
-            props = [np.maximum(a, self.low) for a in props]
+        bad = ~np.isfinite(arr).all(axis=1)
+        if bad.any():
+            _as_twist(arr[int(np.argmax(bad))])  # raises the error of __call__ for the first bad row
+        if self.low is not None:  # arr is a copy: the rows never alias the caller's buffer
+            arr = np.maximum(arr, self.low)
         if self.high is not None:
-            props = [np.minimum(a, self.high) for a in props]
+            arr = np.minimum(arr, self.high)
+        props = list(arr)
         for k, region in enumerate(regions):
             if not isinstance(region, Polytope) or region.dim != 2:
                 raise InputError(f"regions[{k}] must be a planar sos_safety.Polytope, got {region!r}")
         if not regions:
             return []
         try:
-            results = self._filter_batch(regions, props, t0)
+            results = self._filter_batch(regions, arr, t0)
         except Exception:  # a filter never crashes the control loop: filter each alone instead
             logger.exception("batched safety filter failed; filtering the proposals one by one")
             return [self(region, a) for region, a in zip(regions, props, strict=True)]
@@ -210,9 +213,11 @@ class ActionCertifier:
             object.__setattr__(r, "solve_time", per)  # frozen: set once, before it is returned
         return results
 
-    def _filter_batch(self, regions: list[Polytope], props: list[np.ndarray], t0: float) -> list[FilterResult]:
+    def _filter_batch(self, regions: list[Polytope], P: np.ndarray, t0: float) -> list[FilterResult]:
+        """:meth:`certify_batch` after validation; ``P (N, 3)``: the clipped proposals."""
         cfg = self.config
         ctrl = self.controller
+        props = list(P)
         A, b = ctrl._stack_regions(regions)
         fast = ctrl._fast is not None  # the compiled planar path (exact support tables)
         if fast:  # the start certificates by the compiled check (sos_safety.certify.start_margins)
@@ -221,52 +226,65 @@ class ActionCertifier:
         else:
             starts = ctrl._start_certificates(A, b)
             start_margin = np.array([s.margin for s in starts])
-        P = np.array(props)
-        out: list[FilterResult | None] = [None] * len(regions)
-        started = start_margin >= 0.0
+        passed = np.zeros(len(regions), dtype=bool)
+        margins = np.full(len(regions), np.nan)
         if self.pass_through:
-            idx = np.flatnonzero(started)
+            idx = np.flatnonzero(start_margin >= 0.0)
             if len(idx):
-                margins, _ = certify_twists(self.robot, A[idx], b[idx], P[idx], cfg.dt, self._substeps)
-                for k, margin in zip(idx.tolist(), margins.tolist(), strict=True):
-                    if margin >= 0.0 and margin >= cfg.margin:
-                        out[k] = self._result(props[k], props[k], True, "passed", t0, margin, None)
-        rest = [k for k, r in enumerate(out) if r is None]
-        if not rest:
-            return out
+                margins[idx], _ = certify_twists(self.robot, A[idx], b[idx], P[idx], cfg.dt, self._substeps)
+                passed = (margins >= 0.0) & (margins >= cfg.margin)
+        rest = np.flatnonzero(~passed)
         sols = None
-        if fast:  # the references exp(dt V) of the proposals; one compiled solve for all of them
-            xyy = np.array([se2_exp(props[k], cfg.dt).as_array() for k in rest])
+        if len(rest) and fast:  # the references exp(dt V) of the proposals, one compiled solve for all
+            V = P[rest]
+            _, p = se2_exp_batch(V[:, :2], V[:, 2], np.full(len(rest), float(cfg.dt)))  # as se2_exp
+            xyy = np.column_stack([p, V[:, 2] * cfg.dt])
             sols = ctrl._solve_batch_fast(xyy, A[rest], b[rest], start_margin[rest], t0)
             if sols is None:  # the compiled solve raised: the numpy path below
                 starts = ctrl._start_certificates(A, b)
-        if sols is None:
-            refs = [se2_exp(props[k], cfg.dt) for k in rest]
+        if len(rest) and sols is None:
+            ks = rest.tolist()
+            refs = [se2_exp(props[k], cfg.dt) for k in ks]
             if ctrl.method == "branch":
-                sols = ctrl._solve_batch_from(refs, A[rest], b[rest], [starts[k] for k in rest], t0)
+                sols = ctrl._solve_batch_from(refs, A[rest], b[rest], [starts[k] for k in ks], t0)
             else:  # the moment relaxation is not vectorized
-                sols = [ctrl._solve_from(r, regions[k], starts[k], t0) for r, k in zip(refs, rest, strict=True)]
-        for k, sol in zip(rest, sols, strict=True):
-            status = "failed" if "error" in sol.extras else sol.status
-            out[k] = self._result(sol.twist, props[k], sol.certified, status, t0, sol.margin, sol)
+                sols = [ctrl._solve_from(r, regions[k], starts[k], t0) for r, k in zip(refs, ks, strict=True)]
+        # the results, with the corrections |action - proposed| of all proposals at once
+        actions = list(props)
+        for k, sol in zip(rest.tolist(), sols or (), strict=True):
+            actions[k] = np.asarray(sol.twist, dtype=float)
+        D = np.array(actions) - P
+        corrections = np.sqrt((D * D).sum(axis=1)).tolist()
+        by_k = dict(zip(rest.tolist(), sols or (), strict=True))
+        out = []
+        for k, (proposed, action, correction) in enumerate(zip(props, actions, corrections, strict=True)):
+            sol = by_k.get(k)
+            if sol is None:
+                out.append(self._result(action, proposed, True, "passed", t0, margins[k], None, correction))
+            else:
+                status = "failed" if "error" in sol.extras else sol.status
+                out.append(self._result(action, proposed, sol.certified, status, t0, sol.margin, sol, correction))
         return out
 
     @staticmethod
-    def _result(action, proposed, certified, status, t0, margin, solution) -> FilterResult:
+    def _result(action, proposed, certified, status, t0, margin, solution, correction=None) -> FilterResult:
         action = np.asarray(action, dtype=float)
-        d = action - proposed
-        correction = math.sqrt(d.dot(d))  # np.linalg.norm of a vector, without its dispatch
+        if correction is None:
+            d = action - proposed
+            correction = math.sqrt(d.dot(d))  # np.linalg.norm of a vector, without its dispatch
         return _trusted(
             FilterResult,
-            action=action,
-            proposed=proposed,
-            active=bool(correction > 0.0),
-            correction=correction,
-            certified=bool(certified),
-            status=status,
-            solve_time=time.perf_counter() - t0,
-            margin=float(margin),
-            solution=solution,
+            {
+                "action": action,
+                "proposed": proposed,
+                "active": bool(correction > 0.0),
+                "correction": correction,
+                "certified": bool(certified),
+                "status": status,
+                "solve_time": time.perf_counter() - t0,
+                "margin": float(margin),
+                "solution": solution,
+            },
         )
 
 
