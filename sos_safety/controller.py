@@ -358,7 +358,8 @@ class SafeTwistController:
 
     Build once per robot and configuration (programs are compiled lazily and cached by number
     of faces), then call :meth:`solve` every control step. The planar fast path's numba kernels
-    (:mod:`sos_safety.qp2d`, :mod:`sos_safety.branches`) are compiled when the package is
+    (:mod:`sos_safety.qp2d`, :mod:`sos_safety.branches`, :mod:`sos_safety.certify` and the one
+    call per solve of this module, :func:`_solve_one_kernel`) are compiled when the package is
     imported (or loaded from numba's on-disk cache), so no control step waits for the compiler.
     """
 
@@ -568,11 +569,11 @@ class SafeTwistController:
 
         ``references``: a sequence of :class:`Pose2D` (or ``(x, y, yaw)``) or an ``(N, 3)`` array;
         ``regions``: a sequence of ``N`` planar :class:`Polytope`, of any face counts. Planar
-        robots with the ``"branch"`` method are solved vectorized across scenarios: the regions
-        are padded to the largest face count by repeating their last face, the ``3 N`` branch
-        programs go to one :func:`sos_safety.qp2d.solve_qp2_batch` call, and the start
-        certificates and the independent check of every returned command
-        (:func:`sos_safety.certify.certify_screw_motions`) are batched too. Each
+        robots with the ``"branch"`` method are solved in one call: the regions are padded to the
+        largest face count by repeating their last face, and one compiled pass
+        (:func:`_solve_batch_kernel`, for polygons and the ellipse) computes every scenario's
+        start certificate, branch programs and the independent check of its command (robots
+        without an exact support table: the vectorized numpy path, :meth:`_batch_core`). Each
         returned :class:`Solution` equals :meth:`solve` on the same input (twist, cost, status,
         certified, margin, extras), except ``solve_time``, which is the batch's wall time
         divided by ``N``. 3D robots and the ``"moment"`` method are not vectorized: they loop
@@ -1035,6 +1036,10 @@ class SafeTwistController:
 # the robot's own geometry, nothing of the solver's tables), then the reached pose, the twist
 # and the cost. The numpy path above (_solve_from with fast=False, _batch_core) computes the same
 # formulas; the tests hold the two together to rounding.
+#
+# numba's on-disk cache of these kernels is keyed on this file only: after editing a kernel they
+# call in branches.py, certify.py or qp2d.py, delete the cached *.nbi / *.nbc files of
+# __pycache__ so that these are recompiled too.
 # ----------------------------------------------------------------------------------------------
 #: Slots of one scenario's output row (_fast_scenario).
 _O_TWIST, _O_W, _O_V, _O_COST, _O_MARGIN, _O_STATUS = 0, 3, 4, 6, 7, 8
