@@ -802,8 +802,10 @@ class PlanarNavEnv(gym.Env):
         if self._external_reference is not None:
             reference_world = self._external_reference
         t2 = time.perf_counter()
-        # The robot knows its pose from odometry only: references are relative to that.
-        reference = reference_world.relative_to(self.odom_pose)
+        # The robot knows its pose from odometry only: references are relative to that
+        # (relative_to(odom) is odom.inverse().compose(.); the inverse is taken once).
+        to_body = self.odom_pose.inverse()
+        reference = to_body.compose(reference_world)
         region: FreeRegion = self._extractor.extract(
             fused.points,
             reference.translation,
@@ -814,7 +816,7 @@ class PlanarNavEnv(gym.Env):
             reuse_last_valid=self.assumed_mover_speed == 0.0,
         )
         t3 = time.perf_counter()
-        goal = self.world.goal.relative_to(self.odom_pose)
+        goal = to_body.compose(self.world.goal)
         ranges = self._scan.ranges if self._scan is not None else np.full(self._lidar.n_beams, self.lidar_range)
         obs = np.concatenate(
             [
@@ -852,7 +854,7 @@ class PlanarNavEnv(gym.Env):
             "footprint_collisions": self.footprint_collisions,
             "footprint_clearance": float(contact.footprint_clearance),
             "progress": self._progress,
-            "distance_to_goal": float(np.hypot(*(self.world.goal.translation - self.pose.translation))),
+            "distance_to_goal": float(np.hypot(self.world.goal.x - self.pose.x, self.world.goal.y - self.pose.y)),
             "reward_terms": terms,
             "timings": StageTimings(lidar=t1 - t0, planning=t2 - t1, free_region=t3 - t2, collision=t_collision),
             "is_success": self._goal_reached() if reached is None else reached,

@@ -157,7 +157,9 @@ class LocalPlanner:
 
     # ------------------------------------------------------------------------------------------
     def _record(self, pose: Pose2D) -> None:
-        if not self.history or np.hypot(*(self.history[-1][:2] - pose.translation)) > 0.02:
+        last = self.history[-1] if self.history else None
+        # np.hypot of the float differences: the same values as of the array difference
+        if last is None or np.hypot(float(last[0]) - pose.x, float(last[1]) - pose.y) > 0.02:
             self.history.append(pose.as_array())
             del self.history[: -int(10 * self.backtrack_distance / 0.02)]
 
@@ -231,9 +233,10 @@ class LocalPlanner:
         if self.path is None:
             return None
         s, dev = self.path.project(pos)
-        if dev > self.max_deviation or np.hypot(*(self.path.points[-1] - local_goal)) > 0.5 * self.horizon:
+        end_x, end_y = self.path.points[-1].tolist()
+        if dev > self.max_deviation or np.hypot(end_x - local_goal[0], end_y - local_goal[1]) > 0.5 * self.horizon:
             return None
-        ends_at_goal = np.hypot(*(self.path.points[-1] - self.goal.translation)) < 1e-6
+        ends_at_goal = np.hypot(end_x - self.goal.x, end_y - self.goal.y) < 1e-6
         if not ends_at_goal and self.path.length - s < self.lookahead:
             return None  # running out of path short of the goal: extend it
         # One grid cell of hysteresis: JPS plans on cells inflated by the full radius, so a path
@@ -267,7 +270,7 @@ class LocalPlanner:
 
     def _reference(self, pos: np.ndarray, s_path: float, obstacles: np.ndarray) -> Pose2D:
         goal = self.goal
-        if np.hypot(*(goal.translation - pos)) <= self.lookahead:
+        if np.hypot(goal.x - pos[0], goal.y - pos[1]) <= self.lookahead:
             return goal
         target = s_path + self.lookahead
         point, heading = self.path.point_at(target)
