@@ -236,6 +236,8 @@ _STACKED: dict = {}
 def _stacked(scenes: list[AnalyticScene]) -> tuple:
     """The kernel's obstacle arguments for ``scenes``: circles, box cores (with cos, sin) and
     their corners stacked, with each scene's start rows, and the scenes' reaches."""
+    if len(scenes) == 1:  # a scene's own arrays (the contact check's queries between steps)
+        return scenes[0]._kernel_args
     key = [(sc._circles, sc._cores) for sc in scenes]
     cached = _STACKED.get("key")
     if cached is None or len(cached) != len(key) or any(
@@ -247,15 +249,16 @@ def _stacked(scenes: list[AnalyticScene]) -> tuple:
         np.cumsum([len(b) for _, b in key], out=core_start[1:])
         circles = np.concatenate([c for c, _ in key]).reshape(-1, 3)
         cores = np.concatenate([b for _, b in key]).reshape(-1, 5)
-        cores6 = np.column_stack([cores[:, :4], np.cos(cores[:, 4]), np.sin(cores[:, 4])])
-        corners = _box_corners(cores) if len(cores) else np.zeros((0, 4, 2))
-        reach = np.array([sc._reach for sc in scenes])
-        args = (
-            np.ascontiguousarray(circles), circle_start, np.ascontiguousarray(cores6),
-            np.ascontiguousarray(corners), core_start, reach,
-        )  # fmt: skip
-        _STACKED.update(key=key, args=args)
+        args = (np.ascontiguousarray(circles), circle_start, *_core_rows(cores), core_start)
+        _STACKED.update(key=key, args=(*args, np.array([sc._reach for sc in scenes])))
     return _STACKED["args"]
+
+
+def _core_rows(cores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's rows of box cores ``(x, y, hx, hy, cos yaw, sin yaw)`` and their corners."""
+    cores6 = np.column_stack([cores[:, :4], np.cos(cores[:, 4]), np.sin(cores[:, 4])])
+    corners = _box_corners(cores) if len(cores) else np.zeros((0, 4, 2))
+    return np.ascontiguousarray(cores6), np.ascontiguousarray(corners)
 
 
 class AnalyticMoverBodies:
@@ -303,6 +306,10 @@ class AnalyticScene:
         cores = world.boxes.copy()
         cores[:, 2:4] = np.maximum(cores[:, 2:4] - BULLET_MARGIN, 0.0)
         self._cores = cores
+        self._kernel_args = (
+            np.ascontiguousarray(self._circles), np.array([0, len(self._circles)], dtype=np.int64),
+            *_core_rows(cores), np.array([0, len(cores)], dtype=np.int64), np.array([self._reach]),
+        )  # fmt: skip
         self.lidar.set_world(world)
 
     def set_robot_pose(self, pose: Pose2D) -> None:
