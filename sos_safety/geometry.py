@@ -40,6 +40,10 @@ class Pose2D:
     yaw: float
 
     def __post_init__(self) -> None:
+        x, y, yaw = self.x, self.y, self.yaw
+        if type(x) is float and type(y) is float and type(yaw) is float:  # the common case, checked fast
+            if math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw):
+                return
         for name in ("x", "y", "yaw"):
             value = getattr(self, name)
             try:
@@ -81,12 +85,16 @@ class Pose2D:
 
     def compose(self, other: Pose2D) -> Pose2D:
         """``self * other``: ``other`` given in this pose's frame, returned in the parent frame."""
-        p = self.rotation @ other.translation + self.translation
-        return Pose2D(p[0], p[1], wrap_angle(self.yaw + other.yaw))
+        # The arrays of .rotation and .translation, built directly (the same product and sum).
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        p = np.array(((c, -s), (s, c))) @ np.array((other.x, other.y)) + np.array((self.x, self.y))
+        x, y = p.tolist()
+        return Pose2D(x, y, wrap_angle(self.yaw + other.yaw))
 
     def inverse(self) -> Pose2D:
-        p = -self.rotation.T @ self.translation
-        return Pose2D(p[0], p[1], -self.yaw)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        x, y = (-np.array(((c, -s), (s, c))).T @ np.array((self.x, self.y))).tolist()
+        return Pose2D(x, y, -self.yaw)
 
     def relative_to(self, frame: Pose2D) -> Pose2D:
         """This pose expressed in ``frame`` (both given in the same parent frame)."""
