@@ -1,0 +1,265 @@
+"""The obstacle memory against its code before the compiled kernels (``obstacle_memory_reference``).
+
+Truth: the verbatim earlier memory. Random episodes drive several worlds of random disks (some
+moving) with odometry error, scan noise, beam dropout, lost (empty) scans, late scans (taken
+earlier, from an older odometry pose and drift bound), full and partial fields of view, and
+memories of different rules and beam counts side by side. Every step the same scans are fused
+into both memories and both are queried, one world at a time and in batches of several worlds
+(different point counts, empty scans and empty memories among them); every remembered array and
+every query output must be equal *bit for bit* (same dtype, shape and bytes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.lidar import LidarScan
+from envs.obstacle_memory import ObstacleMemory, add_scans, query_batch
+from envs.raycast import cast_rays
+from sos_safety import Pose2D, se2_exp
+
+from . import obstacle_memory_reference as reference
+
+_STATE = ("_P", "_time", "_drift", "_range", "_anchor", "_anchor_time")
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray, where: str) -> None:
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {a.dtype}{a.shape} != {b.dtype}{b.shape}"
+    assert np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes(), f"{where}: values differ"
+
+
+def _same_state(new, old, where: str) -> None:
+    for name in _STATE:
+        _same_bits(getattr(new, name), getattr(old, name), f"{name} {where}")
+    assert new.informed_time == old.informed_time, where
+    assert new.drift == old.drift, where
+
+
+def _same_fused(new, old, where: str) -> None:
+    for name in ("points", "ranges", "inflation", "ages"):
+        _same_bits(getattr(new, name), getattr(old, name), f"query {name} {where}")
+    assert (new.unseen, new.informed) == (old.unseen, old.informed), where
+
+
+def _beams(n: int, fov: float) -> tuple[np.ndarray, float, bool]:
+    full = math.isclose(fov, 2 * math.pi)
+    angles = np.arange(n) * (fov / n) - math.pi if full else np.linspace(-fov / 2, fov / 2, n)
+    return angles, fov / n if full else fov / (n - 1), full
+
+
+class _World:
+    """A robot driving with odometry error through random disks (a share moving), scanned with
+    noise, beam dropout and lost scans; scans may arrive late (taken a few steps earlier)."""
+
+    def __init__(self, rng, *, n_beams, fov, dropout, blackout, noise, odometry_error, mover_speed, latency, n_disks):
+        self.rng, self.n_beams, self.dropout, self.blackout, self.noise = rng, n_beams, dropout, blackout, noise
+        self.odometry_error, self.latency = odometry_error, latency
+        self.angles, self.spacing, self.full = _beams(n_beams, fov)
+        self.dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], axis=1)
+        disks = np.column_stack([rng.uniform(-6, 6, (n_disks, 2)), rng.uniform(0.05, 0.4, n_disks)])
+        self.disks = disks[np.hypot(disks[:, 0], disks[:, 1]) > disks[:, 2] + 0.6]
+        self.velocity = rng.normal(0, mover_speed, (len(self.disks), 2)) * (rng.random((len(self.disks), 1)) < 0.3)
+        self.true_pose = self.odom = Pose2D(rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(-math.pi, math.pi))
+        self.disks[:, :2] += [self.true_pose.x, self.true_pose.y]
+        self.history: list[tuple[float, Pose2D, Pose2D]] = []  # (time, true pose, odometry pose)
+
+    def scan(self, t: float, true_pose: Pose2D) -> LidarScan:
+        rng, n = self.rng, self.n_beams
+        now = self.disks.copy()
+        now[:, :2] += self.velocity * t
+        D = (self.dirs @ true_pose.rotation.T)[None]
+        ranges, hit = cast_rays(np.array([true_pose.translation]), D, 4.0, now[None],
+                                np.ones((1, len(now)), bool), np.zeros((1, 0, 5)), np.zeros((1, 0), bool))  # fmt: skip
+        ranges, hit = ranges[0], hit[0]
+        if self.noise:
+            ranges = np.where(hit, np.clip(ranges + rng.normal(0, self.noise, n), 0.0, 4.0), ranges)
+        hit &= rng.random(n) >= self.dropout
+        if rng.random() < self.blackout:
+            hit[:] = False
+        ranges = np.where(hit, ranges, 4.0)
+        return LidarScan(ranges, hit, self.angles, self.dirs[hit] * ranges[hit, None])
+
+    def drive(self) -> np.ndarray:
+        rng, e = self.rng, self.odometry_error
+        step = np.array([rng.uniform(-0.1, 0.5), rng.uniform(-0.2, 0.2), rng.uniform(-1.5, 1.5)]) * 0.02
+        measured = step * (1.0 + rng.uniform(-e, e, 3))
+        self.true_pose = self.true_pose.compose(se2_exp(step, 1.0))
+        self.odom = self.odom.compose(se2_exp(measured, 1.0))
+        return measured
+
+
+CASES = {
+    "clean": dict(n_beams=360, fov=2 * math.pi, dropout=0.0, blackout=0.0, noise=0.0, odometry_error=0.0,
+                  mover_speed=0.0, latency=0, rules=dict(max_age=0.5)),
+    "faults": dict(n_beams=360, fov=2 * math.pi, dropout=0.2, blackout=0.15, noise=0.01, odometry_error=0.03,
+                   mover_speed=0.5, latency=2, rules=dict(trust_no_returns=False, trust_empty_scans=False)),
+    "partial": dict(n_beams=181, fov=1.5 * math.pi, dropout=0.05, blackout=0.1, noise=0.02, odometry_error=0.0,
+                    mover_speed=0.8, latency=1, rules=dict(range_tolerance=0.08, max_inflation=0.2)),
+    "narrow": dict(n_beams=64, fov=math.pi, dropout=0.0, blackout=0.2, noise=0.0, odometry_error=0.05,
+                   mover_speed=0.0, latency=0, rules=dict(static_drift=0.5, max_age=1.0)),
+    "movers": dict(n_beams=240, fov=2 * math.pi, dropout=0.1, blackout=0.05, noise=0.005, odometry_error=0.01,
+                   mover_speed=1.0, latency=3, rules=dict(static_after=0.3, max_inflation=0.6, trust_no_returns=False)),
+}  # fmt: skip
+
+
+def _memories(case: dict, world: _World) -> tuple[ObstacleMemory, reference.ObstacleMemory]:
+    args = dict(beam_angles=world.angles, beam_spacing=world.spacing, max_range=4.0, full_circle=world.full,
+                odometry_error=case["odometry_error"], mover_speed=case["mover_speed"], **case["rules"])  # fmt: skip
+    return ObstacleMemory(**args), reference.ObstacleMemory(**args)
+
+
+def _run(seed: int, cases: list[str], *, steps: int, batched: bool) -> dict:
+    """Step one world per entry of ``cases`` (memories of different rules side by side), fusing and
+    querying them one at a time or in batches; returns counts of what was exercised."""
+    rng = np.random.default_rng(seed)
+    worlds, mems = [], []
+    for name in cases:
+        case = CASES[name]
+        w = _World(rng, n_disks=int(rng.integers(5, 60)), **{k: v for k, v in case.items() if k != "rules"})
+        worlds.append(w)
+        mems.append(_memories(case, w))
+    seen = {"inherited": 0, "cleared": 0, "dropped": 0, "empty": 0, "points": 0}
+    for k in range(steps):
+        t = 0.02 * k
+        for w in worlds:
+            w.history.append((t, w.true_pose, w.odom))
+        group = []  # (world index, scan, odometry pose, time, drift)
+        for i, w in enumerate(worlds):
+            lag = int(rng.integers(0, w.latency + 1)) if w.latency else 0
+            t_s, true_s, odom_s = w.history[max(0, len(w.history) - 1 - lag)]
+            scan = w.scan(t_s, true_s)
+            drift = None if lag == 0 and rng.random() < 0.5 else mems[i][1].drift - 1e-3 * lag * (lag > 0)
+            drift = None if drift is None else max(0.0, drift)
+            group.append((i, scan, odom_s, t_s, drift))
+            seen["empty"] += not scan.hit.any()
+        if rng.random() < 0.1:  # single-scan perception now and then
+            for i in range(len(worlds)):
+                if rng.random() < 0.5:
+                    mems[i][0].forget_points()
+                    mems[i][1].forget_points()
+        before = [len(m[1]) for m in mems]
+        if batched:
+            order = rng.permutation(len(group))
+            chosen = [group[j] for j in order]
+            args = [[g[1] for g in chosen], [g[2] for g in chosen], [g[3] for g in chosen], [g[4] for g in chosen]]
+            add_scans([mems[g[0]][0] for g in chosen], *args)
+            reference.add_scans([mems[g[0]][1] for g in chosen], *args)
+        else:
+            for i, scan, pose, t_s, drift in group:
+                mems[i][0].add_scan(scan, pose, t_s, drift)
+                mems[i][1].add_scan(scan, pose, t_s, drift)
+        for i, (new, old) in enumerate(mems):
+            _same_state(new, old, f"fused {k} world {i}")
+            n_hit = int(group[i][1].hit.sum())
+            seen["cleared"] += before[i] + n_hit - len(old) if group[i][1].hit.any() else 0
+            if n_hit:
+                seen["inherited"] += int(np.sum(old._anchor_time[len(old) - n_hit :] < group[i][3]))
+        t_end = t + 0.04 + 0.02 * rng.random()
+        poses = [w.odom for w in worlds]
+        before = [len(m[1]) for m in mems]
+        if batched:
+            pick = [j for j in range(len(worlds)) if rng.random() < 0.9] or [0]
+            new_f = query_batch(
+                [mems[j][0] for j in pick], [poses[j] for j in pick], [t] * len(pick), [t_end] * len(pick)
+            )
+            old_f = reference.query_batch([mems[j][1] for j in pick], [poses[j] for j in pick], [t] * len(pick),
+                                          [t_end] * len(pick))  # fmt: skip
+        else:
+            pick = list(range(len(worlds)))
+            new_f = [mems[j][0].query(poses[j], t, t_end) for j in pick]
+            old_f = [mems[j][1].query(poses[j], t, t_end) for j in pick]
+        for j, a, b in zip(pick, new_f, old_f, strict=True):
+            _same_fused(a, b, f"{k} world {j}")
+            seen["points"] += len(b.points)
+        for i, (new, old) in enumerate(mems):
+            _same_state(new, old, f"queried {k} world {i}")
+            seen["dropped"] += before[i] - len(old)
+        for i, w in enumerate(worlds):
+            measured = w.drive()
+            mems[i][0].add_motion(measured)
+            mems[i][1].add_motion(measured)
+    return seen
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_single_memory_equals_the_reference(name, seed):
+    seen = _run(seed, [name], steps=80, batched=False)
+    assert seen["inherited"] > 0 and seen["cleared"] > 0 and seen["points"] > 0
+    if name in ("faults", "narrow"):
+        assert seen["empty"] > 0
+
+
+@pytest.mark.parametrize("name", ["clean", "partial", "narrow"])
+def test_batches_of_one_rule_equal_the_reference(name):
+    """Eight worlds of the same rules, fused and queried in batches (random order, a world left
+    out of a query now and then)."""
+    seen = _run(10 + sorted(CASES).index(name), [name] * 8, steps=80, batched=True)
+    assert seen["inherited"] > 0 and seen["cleared"] > 0 and seen["dropped"] > 0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_batches_of_mixed_rules_equal_the_reference(seed):
+    """Worlds of every case (different beams, fields of view and rules) in one batch."""
+    seen = _run(20 + seed, sorted(CASES) * 2, steps=80, batched=True)
+    assert seen["inherited"] > 0 and seen["cleared"] > 0 and seen["dropped"] > 0 and seen["empty"] > 0
+
+
+def test_batch_of_one_world_equals_the_reference():
+    seen = _run(30, ["faults"], steps=40, batched=True)
+    assert seen["inherited"] > 0
+
+
+def _scan_from_points(angles: np.ndarray, pts: np.ndarray, max_range: float) -> LidarScan:
+    """A scan whose returns are the given body-frame points on the beams nearest their bearings."""
+    n = len(angles)
+    ranges, hit = np.full(n, max_range), np.zeros(n, dtype=bool)
+    spacing = angles[1] - angles[0]
+    for x, y in pts:
+        k = int(round((math.atan2(y, x) - angles[0]) / spacing)) % n
+        r = math.hypot(x, y)
+        if r < max_range and not hit[k]:
+            ranges[k], hit[k] = r, True
+    return LidarScan(
+        ranges, hit, angles, np.stack([np.cos(angles[hit]), np.sin(angles[hit])], axis=1) * ranges[hit, None]
+    )
+
+
+@pytest.mark.parametrize("full", [True, False])
+def test_edge_bearings_and_points_near_the_robot(full):
+    """Returns on bearings of exactly +-pi and next to them, on the edges of a partial field of
+    view, and points next to the robot (windows over every bearing), with duplicated memories in
+    one query (answered one after the other)."""
+    rng = np.random.default_rng(5)
+    angles, spacing, _ = _beams(90, 2 * math.pi) if full else _beams(61, 1.2 * math.pi)
+    args = dict(beam_angles=angles, beam_spacing=spacing, max_range=3.0, full_circle=full, mover_speed=0.3,
+                odometry_error=0.02, max_age=0.2)  # fmt: skip
+    pairs = [(ObstacleMemory(**args), reference.ObstacleMemory(**args)) for _ in range(3)]
+    for k in range(30):
+        scans, poses = [], []
+        for _ in pairs:
+            r = rng.uniform(0.005, 2.9, 12)
+            b = np.concatenate([[math.pi, -math.pi, math.pi - 1e-12, -math.pi + 1e-12], angles[[0, -1]],
+                                rng.uniform(-math.pi, math.pi, 6)]) + rng.normal(0, 1e-3, 12) * (k % 2)  # fmt: skip
+            pts = np.stack([r * np.cos(b), r * np.sin(b)], axis=1)
+            scans.append(_scan_from_points(angles, pts, 3.0))
+            poses.append(Pose2D(rng.normal(0, 0.05), rng.normal(0, 0.05), rng.normal(0, 0.1)))
+        drifts = [float(0.01 * k)] * len(pairs)
+        add_scans([p[0] for p in pairs], scans, poses, [0.02 * k] * len(pairs), drifts)
+        reference.add_scans([p[1] for p in pairs], scans, poses, [0.02 * k] * len(pairs), drifts)
+        for i, (new, old) in enumerate(pairs):
+            _same_state(new, old, f"fused {k} {i}")
+        twice = [0, 1, 0, 2]
+        q_pose = Pose2D(0.01, -0.01, 0.05)
+        new_f = query_batch([pairs[i][0] for i in twice], [q_pose] * 4, [0.02 * k] * 4, [0.02 * k + 0.1] * 4)
+        old_f = reference.query_batch([pairs[i][1] for i in twice], [q_pose] * 4, [0.02 * k] * 4, [0.02 * k + 0.1] * 4)
+        for j, (a, b) in enumerate(zip(new_f, old_f, strict=True)):
+            _same_fused(a, b, f"{k} {j}")
+        for i, (new, old) in enumerate(pairs):
+            _same_state(new, old, f"queried {k} {i}")
+            new.add_motion(np.array([0.01, 0.0, 0.02]))
+            old.add_motion(np.array([0.01, 0.0, 0.02]))
