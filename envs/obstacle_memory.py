@@ -55,17 +55,23 @@ obstacles stay below the declared speed.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
+from itertools import accumulate
 
+import numba
 import numpy as np
 
 from sos_safety import Pose2D
+from sos_safety.qp2d import _njit
 
 from .lidar import LidarScan
 
-#: Slack (m, rad) on the angular windows of :func:`_pairs_within_angle`: far above the rounding
-#: of the frame changes and ``arctan2`` (~1e-14), so no pair within the distance is ever missed.
+#: Slack (m, rad) on the angular windows of :func:`_pairs_within_angle` and of the kernels: far
+#: above the rounding of the frame changes and ``arctan2`` (~1e-14), so no pair within the
+#: distance is ever missed.
 _WINDOW_SLACK = 1e-9
 
 
@@ -126,14 +132,6 @@ def _pairs_within_angle(
     ia = np.repeat(np.arange(len(theta_a)), count)
     pos = lo[ia] + np.arange(len(ia)) - np.repeat(np.cumsum(count) - count, count)
     return ia, lookup[pos]
-
-
-def _distances(ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray) -> np.ndarray:
-    """Distances between the points ``(ax, ay)`` and ``(bx, by)`` (coordinate arrays: 1-D indexing is
-    far cheaper than rows of an ``(N, 2)`` array), with the arithmetic of
-    :class:`scipy.spatial.cKDTree`'s queries (``sqrt(dx * dx + dy * dy)``), to the bit."""
-    dx, dy = ax - bx, ay - by
-    return np.sqrt(dx * dx + dy * dy)
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,98 +261,399 @@ class ObstacleMemory:
         return len(self._P)
 
 
-def _inherit(
-    rules: ObstacleMemory,
-    fresh: np.ndarray,
-    px: np.ndarray,
-    py: np.ndarray,
-    theta_p: np.ndarray,
-    hit_ranges: np.ndarray,
-    P: np.ndarray,
-    theta_q: np.ndarray,
-    old_anchor: np.ndarray,
-    w_fresh: np.ndarray,
-    w_old: np.ndarray,
-    n_worlds: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The fresh returns (``fresh`` odometry frame, ``px, py`` and bearings ``theta_p`` in the scan's
-    body frame) that continue a chain: the nearest remembered point (``P`` odometry frame, bearings
-    ``theta_q`` in the scan frame) of the same world lies within a beam gap (at the return's range)
-    and within ``static_drift`` of its chain's first sighting ``old_anchor``. Returns the pairs
-    ``(fresh index, remembered index)``; the distances are taken in the odometry frame."""
-    gap = rules.beam_spacing * hit_ranges + rules.range_tolerance
-    ia, ib = _pairs_within_angle(theta_p, _half_angle(gap, np.hypot(px, py)), theta_q, w_fresh, w_old, n_worlds)
-    fx, fy = fresh[:, 0], fresh[:, 1]
-    d = _distances(fx[ia], fy[ia], P[:, 0][ib], P[:, 1][ib])
-    close = d <= gap[ia]  # the nearest remembered point counts only within the gap
-    if not close.any():
-        return ia[:0], ib[:0]
-    ia, ib, d = ia[close], ib[close], d[close]
-    # Per fresh point (the pairs come grouped by it) the nearest, the lowest index on a tie.
-    head = np.concatenate([[True], ia[1:] != ia[:-1]])
-    starts = np.flatnonzero(head)
-    nearest = np.minimum.reduceat(d, starts)[np.cumsum(head) - 1]
-    ib = np.minimum.reduceat(np.where(d == nearest, ib, len(P)), starts)
-    ia = ia[starts]
-    ok = np.hypot(fx[ia] - old_anchor[:, 0][ib], fy[ia] - old_anchor[:, 1][ib]) <= rules.static_drift
-    return ia[ok], ib[ok]
+# ----------------------------------------------------------------------------------------------
+# Compiled kernels. They compute every number the numpy statement of these rules (the code at
+# commit c76117c, ``tests/envs/obstacle_memory_reference.py``) computes, by the same IEEE
+# operations in the same order, so the results are equal to the bit: no fused multiply-adds
+# (numba contracts nothing without ``fastmath``), ``math.hypot`` is the C library's ``hypot``, as
+# numpy's is. Two things stay with numpy because their rounding is numpy's own: the frame changes
+# (matrix products, whose rounding depends on the BLAS kernel) and the bearings (``np.arctan2``
+# runs numpy's SIMD arctangent, which differs from the C library's in the last bit); the kernels
+# get their results. The neighbour searches take candidates from bearing cells covering the
+# angular windows of :func:`_pairs_within_angle` (every pair within the distance is among them,
+# and which candidates beyond are looked at changes nothing: each is tested on its distance).
+# ----------------------------------------------------------------------------------------------
+def _array(dtype, ndim: int, readonly: bool) -> numba.types.Array:
+    return numba.types.Array(dtype, ndim, "C", readonly=readonly)
 
 
-def _clear(
-    rules: ObstacleMemory,
-    q: np.ndarray,
-    theta_q: np.ndarray,
-    w_old: np.ndarray,
-    old_drift: np.ndarray,
-    drift: np.ndarray,
-    ranges: np.ndarray,
-    hits: np.ndarray,
-    px: np.ndarray,
-    py: np.ndarray,
-    theta_p: np.ndarray,
-    w_fresh: np.ndarray,
-    n_worlds: int,
-) -> np.ndarray:
-    """Which remembered points (``q`` in their world's scan frame, bearings ``theta_q``, drift bound
-    ``old_drift`` when seen, ``drift`` at the scan) to keep: those the scan (``ranges``, ``hits``
-    ``(n_worlds, n_beams)``; returns ``px, py``) neither sees again nor sees through."""
-    dist = np.hypot(q[:, 0], q[:, 1])
-    n = len(rules.beam_angles)
-    f = (theta_q - rules.beam_angles[0]) / rules.beam_spacing
-    k0 = np.floor(f).astype(int)
-    k1 = k0 + 1
-    if rules.full_circle:
-        k0, k1, inside = k0 % n, k1 % n, np.ones(len(q), dtype=bool)
-    else:
-        inside = (k0 >= 0) & (k1 <= n - 1)
-        k0, k1 = np.clip(k0, 0, n - 1), np.clip(k1, 0, n - 1)
-    # The point may be this much nearer than the odometry says: drift since it was seen.
-    tol = rules.range_tolerance + (drift - old_drift)
-    returned = hits | rules.trust_no_returns  # a no-return beam reads max_range
-    r0, r1 = ranges[w_old, k0], ranges[w_old, k1]
-    seen = returned[w_old, k0] & returned[w_old, k1] & (r0 >= dist - tol) & (r1 >= dist - tol)
-    # Seen again: a fresh return next to it (within half the beam gap at that range, so that
-    # its disk in the free region covers it), and both beams around it returned: a point whose
-    # own beams dropped out is kept (it holds the surface between the sparse fresh returns).
-    reach = 0.5 * rules.beam_spacing * dist + tol
-    ia, ib = _pairs_within_angle(theta_q, _half_angle(reach, dist), theta_p, w_old, w_fresh, n_worlds)
-    close = _distances(q[:, 0][ia], q[:, 1][ia], px[ib], py[ib]) <= reach[ia]
-    near = np.bincount(ia[close], minlength=len(q)) > 0
-    again = near & hits[w_old, k0] & hits[w_old, k1]
-    return ~(inside & (seen | again))
+_F1, _F2 = _array(numba.float64, 1, True), _array(numba.float64, 2, True)
+_B1, _I1 = _array(numba.boolean, 1, True), _array(numba.int64, 1, True)
+_W1, _W2 = _array(numba.float64, 1, False), _array(numba.float64, 2, False)
+_WB1, _WI1 = _array(numba.boolean, 1, False), _array(numba.int64, 1, False)
+
+#: No point (an index past any).
+_NONE = 1 << 62
+#: Columns of the per-world fusion rules given to :func:`_fuse_kernel`.
+_BS, _RT, _SD, _A0, _NB, _FULL, _TRUST, _NC = range(8)
+#: Columns of the per-world query arguments given to :func:`_query_kernel`.
+_NOW, _TEND, _DRIFT, _AGE, _STATIC, _SPEED, _INFL, _KEEP, _FRAME = range(9)
 
 
-def _same_rules(memories: Sequence[ObstacleMemory]) -> bool:
-    """The memories fuse scans by the same rules and beams (one batch can serve them all)."""
-    first = memories[0]
-    key = (
-        first.beam_spacing, first.full_circle, first.range_tolerance, first.trust_no_returns, first.static_drift,
-    )  # fmt: skip
-    return all(
-        (m.beam_spacing, m.full_circle, m.range_tolerance, m.trust_no_returns, m.static_drift) == key
-        and np.array_equal(m.beam_angles, first.beam_angles)
-        for m in memories[1:]
+@_njit()
+def _hypot_le(x: float, y: float, bound: float) -> bool:
+    """``hypot(x, y) <= bound``, as the C library's ``hypot`` decides it: ``sqrt(x x + y y)``
+    lies within a few 1e-16 (relative, and 1e-154 absolute where the squares underflow) of it,
+    so where it is farther than that from ``bound`` it decides the same; else ``hypot`` does."""
+    s = math.sqrt(x * x + y * y)
+    m = 1e-12 * abs(bound) + 1e-150
+    if s <= bound - m:
+        return True
+    if s > bound + m:
+        return False
+    return math.hypot(x, y) <= bound
+
+
+@_njit()
+def _window(theta: float, reach: float, dist: float) -> float:
+    """Half-width of the bearings within ``reach`` of a point at ``dist`` at bearing ``theta``, as
+    :func:`_half_angle` (``math.asin``: the window only picks candidates, and its slack dwarfs
+    the last-bit difference to numpy's); ``pi`` for every bearing."""
+    g = reach + _WINDOW_SLACK
+    if g >= dist:
+        return math.pi
+    half = math.asin(g / dist) + _WINDOW_SLACK
+    return math.pi if half >= 0.5 * math.pi else half
+
+
+@_njit()
+def _cell(x: float, inv: float, nc: int) -> int:
+    """The bearing cell of ``x`` (radians, ``[-pi, pi]``): ``floor((x + pi) inv)`` clamped to
+    ``0 .. nc - 1`` (NaN: 0). Nondecreasing in ``x``, so a bearing in ``[lo, hi]`` has its cell in
+    ``[_cell(lo), _cell(hi)]``."""
+    c = math.floor((x + math.pi) * inv)
+    if c >= nc - 1:
+        return nc - 1
+    return int(c) if c > 0.0 else 0
+
+
+@_njit()
+def _bucket(theta: np.ndarray, lo: int, hi: int, nc: int, start: np.ndarray, order: np.ndarray) -> None:
+    """Counting sort of the points ``lo .. hi - 1`` by bearing cell (``nc`` cells over
+    ``[-pi, pi]``): cell ``c`` holds the points ``order[start[c] : start[c + 1]]``, in order."""
+    inv = nc / (2.0 * math.pi)
+    for c in range(nc + 1):
+        start[c] = 0
+    for i in range(lo, hi):
+        start[_cell(theta[i], inv, nc) + 1] += 1
+    for c in range(nc):
+        start[c + 1] += start[c]
+    fill = start[nc + 1 :]  # the next free slot of each cell
+    for c in range(nc):
+        fill[c] = start[c]
+    for i in range(lo, hi):
+        c = _cell(theta[i], inv, nc)
+        order[fill[c]] = i
+        fill[c] += 1
+
+
+@_njit()
+def _span(theta: float, reach: float, dist: float, nc: int) -> tuple[int, int, int, int]:
+    """The bearing cells ``a0 .. a1`` and ``b0 .. b1`` (each empty where last < first) that hold
+    every bearing within :func:`_half_angle` ``(reach, dist)`` of ``theta``, circularly (the
+    second range: the part of the window past +-pi); every cell where that is every bearing.
+    ``math.asin`` here: the window only picks candidates (each is then tested on its distance),
+    and its slack dwarfs the last-bit difference to numpy's."""
+    g = reach + _WINDOW_SLACK
+    if not g < dist:  # (NaN too)
+        return 0, nc - 1, 0, -1
+    half = math.asin(g / dist) + _WINDOW_SLACK
+    if not half < 0.5 * math.pi:
+        return 0, nc - 1, 0, -1
+    inv = nc / (2.0 * math.pi)
+    lo, hi = theta - half, theta + half
+    if hi > math.pi:
+        return _cell(lo, inv, nc), nc - 1, 0, _cell(hi - 2.0 * math.pi, inv, nc)
+    if lo < -math.pi:
+        return 0, _cell(hi, inv, nc), _cell(lo + 2.0 * math.pi, inv, nc), nc - 1
+    return _cell(lo, inv, nc), _cell(hi, inv, nc), 0, -1
+
+
+@_njit(numba.void(_W2, _I1, _W2, _I1, _F2))
+def _add_translations(fresh: np.ndarray, f_off: np.ndarray, q: np.ndarray, o_off: np.ndarray, T: np.ndarray) -> None:
+    """Finish the frame changes: ``fresh += (T[w, 0], T[w, 1])`` and ``q += (T[w, 2], T[w, 3])``
+    over each world's rows (the ``+ translation`` of :meth:`Pose2D.transform`)."""
+    for w in range(len(f_off) - 1):
+        tx, ty, ux, uy = T[w, 0], T[w, 1], T[w, 2], T[w, 3]
+        for i in range(f_off[w], f_off[w + 1]):
+            fresh[i, 0] = fresh[i, 0] + tx
+            fresh[i, 1] = fresh[i, 1] + ty
+        for i in range(o_off[w], o_off[w + 1]):
+            q[i, 0] = q[i, 0] + ux
+            q[i, 1] = q[i, 1] + uy
+
+
+@_njit(numba.void(_B1, _I1, _WI1))
+def _count_hits(hits: np.ndarray, beam_off: np.ndarray, counts: np.ndarray) -> None:
+    """``counts[w]``: the hit beams of scan ``w`` (its beams ``beam_off[w] .. beam_off[w + 1] - 1``)."""
+    for w in range(len(beam_off) - 1):
+        c = 0
+        for k in range(beam_off[w], beam_off[w + 1]):
+            c += hits[k]
+        counts[w] = c
+
+
+@_njit(
+    numba.void(
+        _F2, _F2, _F1, _B1, _I1, _I1,  # fresh returns, the scans, offsets
+        _F2, _F2, _F1, _F1, _F1, _F1, _F2, _F1, _I1,  # remembered points, offsets
+        _F1, _F1, _F2, _I1,  # times, drifts, rules, output offsets
+        _W2, _W1, _W1, _W1, _W2, _W1, _WI1,  # the new memories, their lengths
     )
+)  # fmt: skip
+def _fuse_kernel(
+    fresh, pts, ranges, hits, beam_lo, f_off,
+    P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off,
+    times, drifts, rules, out_off,
+    out_P, out_time, out_drift, out_range, out_anchor, out_anchor_time, n_out,
+):  # fmt: skip
+    """:func:`add_scans` for the worlds ``w`` of a batch. World ``w`` has the fresh returns
+    ``f_off[w] .. f_off[w + 1] - 1`` (``fresh`` odometry frame, ``pts`` body frame of its scan),
+    the beams ``beam_lo[w] ..`` (``ranges``, ``hits``), the remembered points ``o_off[w] ..``
+    (``P`` odometry frame, ``q`` and bearings ``theta_q`` in the scan's body frame, with their
+    times, drift bounds, ranges and chains), the scan's time and drift bound, and its memory's
+    rules (row ``w`` of ``rules``, columns ``_BS ..``). Writes each world's new memory, the kept
+    points in order and then the fresh ones, from ``out_off[w]``, and its length into
+    ``n_out[w]`` (``-1``: the scan's points are not one per hit beam)."""
+    W = len(f_off) - 1
+    max_nc, n_fresh, n_old = 1, 0, 0
+    for w in range(W):
+        max_nc = max(max_nc, int(rules[w, _NC]))
+        n_fresh = max(n_fresh, f_off[w + 1] - f_off[w])
+        n_old = max(n_old, o_off[w + 1] - o_off[w])
+    f_start, o_start = np.empty(2 * max_nc + 1, np.int64), np.empty(2 * max_nc + 1, np.int64)
+    f_order, o_order = np.empty(n_fresh, np.int64), np.empty(n_old, np.int64)
+    sx, sy = np.empty(n_old), np.empty(n_old)  # the remembered points in cell order
+    hit_ranges, inherit = np.empty(n_fresh), np.empty(n_fresh, np.int64)
+    # The fresh returns' bearings: they only pick candidates, so the C library's arctangent
+    # (numpy's differs in the last bit) does, as the windows' slack dwarfs the difference.
+    theta_p = np.empty(max(f_off[W], 1))
+    keep = np.empty(n_old, np.bool_)
+    for w in range(W):
+        f0, f1, o0, o1, b0 = f_off[w], f_off[w + 1], o_off[w], o_off[w + 1], beam_lo[w]
+        nf, no = f1 - f0, o1 - o0
+        bs, rt, sd, a0 = rules[w, _BS], rules[w, _RT], rules[w, _SD], rules[w, _A0]
+        n, nc = int(rules[w, _NB]), int(rules[w, _NC])
+        full, trust = rules[w, _FULL] != 0.0, rules[w, _TRUST] != 0.0
+        t, drift = times[w], drifts[w]
+        # The ranges of the hit beams, in beam order (``scan.hit_ranges``).
+        m = 0
+        for k in range(b0, b0 + n):
+            if hits[k]:
+                if m < nf:
+                    hit_ranges[m] = ranges[k]
+                m += 1
+        if m != nf:
+            n_out[w] = -1
+            continue
+        for i in range(f0, f1):
+            theta_p[i] = math.atan2(pts[i, 1], pts[i, 0])
+        # Chains (``_inherit``): the nearest remembered point within a beam gap (at the return's
+        # range) of each fresh return, the lowest index on a tie, continues its chain if within
+        # static_drift of the chain's first sighting.
+        if no:
+            _bucket(theta_q, o0, o1, nc, o_start, o_order)
+            for s in range(no):
+                sx[s], sy[s] = P[o_order[s], 0], P[o_order[s], 1]
+        for i in range(nf):
+            inherit[i] = -1
+            if not no:
+                continue
+            px, py = pts[f0 + i, 0], pts[f0 + i, 1]
+            gap = bs * hit_ranges[i] + rt
+            a_0, a_1, b_0, b_1 = _span(theta_p[f0 + i], gap, math.sqrt(px * px + py * py), nc)
+            fx, fy = fresh[f0 + i, 0], fresh[f0 + i, 1]
+            best, best_j = math.inf, _NONE
+            for lo, hi in ((a_0, a_1), (b_0, b_1)):
+                for s in range(o_start[lo], o_start[hi + 1] if hi >= lo else o_start[lo]):
+                    dx, dy = fx - sx[s], fy - sy[s]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    if d <= gap and (d < best or (d == best and o_order[s] < best_j)):
+                        best, best_j = d, o_order[s]
+            if best_j != _NONE and _hypot_le(fx - o_anchor[best_j, 0], fy - o_anchor[best_j, 1], sd):
+                inherit[i] = best_j
+        # Clearing (``_clear``): a point both of whose beams returned is forgotten when both
+        # returned at least as far as it, less the tolerance, or, both hits, a fresh return lies
+        # within half a beam gap (at its range) plus the tolerance of it. Its distance decides by
+        # ``sqrt`` where that is far enough from the edge, else by ``hypot`` as numpy's.
+        bucketed = False
+        half_bs = 0.5 * bs
+        for i in range(no):
+            keep[i] = True
+            k0 = int(math.floor((theta_q[o0 + i] - a0) / bs))
+            k1 = k0 + 1
+            if full:
+                if not 0 <= k0 < n - 1:
+                    k0, k1 = k0 % n, k1 % n
+            elif not (k0 >= 0 and k1 <= n - 1):
+                continue
+            h0, h1 = hits[b0 + k0], hits[b0 + k1]
+            if not ((h0 or trust) and (h1 or trust)):
+                continue
+            qx, qy = q[o0 + i, 0], q[o0 + i, 1]
+            tol = rt + (drift - o_drift[o0 + i])
+            r0, r1 = ranges[b0 + k0], ranges[b0 + k1]
+            # seen = r0 >= dist - tol and r1 >= dist - tol, with dist = hypot(qx, qy)
+            v = math.sqrt(qx * qx + qy * qy) - tol
+            mv = 1e-12 * (abs(v) + 2.0 * abs(tol)) + 1e-150
+            dist = -1.0
+            if r0 >= v + mv and r1 >= v + mv:
+                seen = True
+            elif r0 < v - mv or r1 < v - mv:
+                seen = False
+            else:
+                dist = math.hypot(qx, qy)
+                seen = r0 >= dist - tol and r1 >= dist - tol
+            if seen:
+                keep[i] = False
+                continue
+            if not (h0 and h1):
+                continue
+            if not bucketed:
+                _bucket(theta_p, f0, f1, nc, f_start, f_order)
+                bucketed = True
+            # A fresh return within reach = half_bs * dist + tol? Told from sqrt's distance where
+            # clear of the edge by far more than its rounding, else from hypot's.
+            ds = math.sqrt(qx * qx + qy * qy) if dist < 0.0 else dist
+            reach = half_bs * ds + tol
+            mr = 1e-12 * (abs(reach) + abs(tol)) + 1e-150 if dist < 0.0 else 0.0
+            a_0, a_1, b_0, b_1 = _span(theta_q[o0 + i], reach + mr, ds, nc)
+            for lo, hi in ((a_0, a_1), (b_0, b_1)):
+                for s in range(f_start[lo], f_start[hi + 1] if hi >= lo else f_start[lo]):
+                    j = f_order[s]
+                    dx, dy = qx - pts[j, 0], qy - pts[j, 1]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    if not d <= reach + mr:
+                        continue
+                    if d > reach - mr:  # too close to tell: the exact reach
+                        if dist < 0.0:
+                            dist = math.hypot(qx, qy)
+                            reach, mr = half_bs * dist + tol, 0.0
+                        if not d <= reach:
+                            continue
+                    keep[i] = False
+                    break
+                if not keep[i]:
+                    break
+        # The new memory: the kept points in order, then the fresh returns.
+        o = out_off[w]
+        for i in range(no):
+            if keep[i]:
+                j = o0 + i
+                out_P[o, 0], out_P[o, 1] = P[j, 0], P[j, 1]
+                out_time[o], out_drift[o], out_range[o] = o_time[j], o_drift[j], o_range[j]
+                out_anchor[o, 0], out_anchor[o, 1], out_anchor_time[o] = (
+                    o_anchor[j, 0],
+                    o_anchor[j, 1],
+                    o_anchor_time[j],
+                )
+                o += 1
+        for i in range(nf):
+            out_P[o, 0], out_P[o, 1] = fresh[f0 + i, 0], fresh[f0 + i, 1]
+            out_time[o], out_drift[o], out_range[o] = t, drift, hit_ranges[i]
+            j = inherit[i]
+            if j >= 0:
+                out_anchor[o, 0], out_anchor[o, 1], out_anchor_time[o] = (
+                    o_anchor[j, 0],
+                    o_anchor[j, 1],
+                    o_anchor_time[j],
+                )
+            else:
+                out_anchor[o, 0], out_anchor[o, 1], out_anchor_time[o] = fresh[f0 + i, 0], fresh[f0 + i, 1], t
+            o += 1
+        n_out[w] = o - out_off[w]
+
+
+@_njit(numba.void(_F2, _F1, _F1, _F1, _F1, _I1, _F2, _F2, _W2, _W1, _W1, _W1, _WB1, _WI1))
+def _query_kernel(Mq, seen, drift, ranges, anchor_time, off, args, shift, q, out_range, inflation, age, keep, n_kept):
+    """:func:`query_batch` for the worlds ``w`` of a batch (points ``off[w] ..``, ``Mq`` their
+    odometry positions rotated into the query frame, row ``w`` of ``args`` the query and the
+    memory's rules, columns ``_NOW ..``, with the row of ``shift`` holding the query pose's
+    inverse translation): the kept points' body-frame positions, ranges, inflations and ages,
+    compacted per world from ``off[w]``; which points are kept; how many per world."""
+    for w in range(len(off) - 1):
+        now, t_end, d_now = args[w, _NOW], args[w, _TEND], args[w, _DRIFT]
+        max_age, static_after, v = args[w, _AGE] + 1e-9, args[w, _STATIC] - 1e-9, args[w, _SPEED]
+        max_inflation, radius = args[w, _INFL], args[w, _KEEP]
+        f = int(args[w, _FRAME])
+        tx, ty = shift[f, 2], shift[f, 3]
+        o = off[w]
+        for i in range(off[w], off[w + 1]):
+            s = seen[i]
+            a = now - s
+            k = a <= max_age
+            moving = now - anchor_time[i] < static_after
+            if v > 0.0:
+                k = k and (not moving or v * (t_end - s) <= max_inflation)
+            qx, qy = Mq[i, 0] + tx, Mq[i, 1] + ty
+            k = k and _hypot_le(qx, qy, radius)
+            keep[i] = k
+            if k:
+                q[o, 0], q[o, 1] = qx, qy
+                out_range[o] = ranges[i]
+                inflation[o] = (d_now - drift[i]) + (v * (t_end - s) if moving else 0.0)
+                age[o] = a
+                o += 1
+        n_kept[w] = o - off[w]
+
+
+class _Frames:
+    """The frame changes of a batch of poses, built as :meth:`Pose2D.transform` of each pose and
+    of its inverse build them: ``rot_t[k]`` (``pose.rotation.T``), ``inv_t[k]``
+    (``pose.inverse().rotation.T``) and ``shift[k]`` (both translations). The rotations come from
+    ``math.cos`` and ``math.sin`` as the pose's do; the inverse translations ``-R^T t`` from one
+    stacked numpy product, which runs numpy's product of each pose on its own."""
+
+    def __init__(self, poses: Sequence[Pose2D]):
+        trig = []
+        for pose in poses:
+            yaw = pose.yaw
+            c, s, ic, i_s = math.cos(yaw), math.sin(yaw), math.cos(-yaw), math.sin(-yaw)
+            trig += (c, -s, s, c, ic, -i_s, i_s, ic)
+        rot = np.array(trig).reshape(len(poses), 2, 2, 2)
+        self.rot_t, self.inv_t = rot[:, 0].transpose(0, 2, 1), rot[:, 1].transpose(0, 2, 1)
+        t = np.array([(pose.x, pose.y) for pose in poses]).reshape(len(poses), 2, 1)
+        p = (-rot[:, 0]).transpose(0, 2, 1) @ t  # Pose2D.inverse's translation, -rot.T @ t, pose by pose
+        self.shift = np.concatenate([t[:, :, 0], p[:, :, 0]], axis=1)  # (x, y, inverse x, inverse y)
+        self.poses = list(poses)
+        self.index = {id(pose): k for k, pose in enumerate(self.poses)}
+
+    def find(self, pose: Pose2D) -> int:
+        """The index of ``pose`` (this very object) in the batch, or -1."""
+        k = self.index.get(id(pose), -1)
+        return k if k >= 0 and self.poses[k] is pose else -1
+
+
+def _scratch(name: str, n: int, dtype=np.float64, cols: int = 0) -> np.ndarray:
+    """A reusable buffer of ``n`` elements (``(n, cols)`` rows), kept per thread between calls:
+    the temporaries of a batch are about the same each step, and fresh allocations of this
+    size cost page faults."""
+    bufs = _SCRATCH.__dict__
+    size = n * max(cols, 1)
+    buf = bufs.get(name)
+    if buf is None or buf.size < size:
+        buf = bufs[name] = np.empty(max(size, 256) * 3 // 2, dtype=dtype)
+    return buf[:size].reshape(n, cols) if cols else buf[:n]
+
+
+_SCRATCH = threading.local()
+#: The frames of the last batch fused (a scan's pose is mostly the next query's).
+_LAST_FRAMES = threading.local()
+
+
+@lru_cache(maxsize=64)
+def _cells_for(spacing: float) -> int:
+    """Bearing cells of the neighbour searches: about one per beam."""
+    return int(min(max(round(2.0 * math.pi / spacing), 16), 4096)) if spacing > 0.0 else 16
+
+
+def _offsets(counts: list[int]) -> list[int]:
+    return [0, *accumulate(counts)]
+
+
+def _concatenate(name: str, arrays: list[np.ndarray], n: int, cols: int = 0) -> np.ndarray:
+    out = _scratch(name, n, cols=cols)
+    return np.concatenate(arrays, out=out) if n else out
 
 
 def add_scans(
@@ -365,77 +664,87 @@ def add_scans(
     drifts: Sequence[float | None],
 ) -> None:
     """``memories[i].add_scan(scans[i], odom_poses[i], scan_times[i], drifts[i])`` for every ``i``
-    (distinct memories), the neighbour searches and the clearing of all of them in one set of
-    numpy calls. Each memory ends exactly as its own ``add_scan`` leaves it: every number is
-    computed by the same operations on the same values, only laid end to end across memories
-    (the frame changes, matrix products whose rounding depends on the BLAS kernel, stay per memory).
-    """
+    (distinct memories, of any rules), in one compiled pass over all of them. Each memory ends
+    exactly as its own ``add_scan`` leaves it (the frame changes stay per memory)."""
     if len({id(m) for m in memories}) != len(memories):
         raise ValueError("add_scans needs distinct memories (fuse a memory's scans in order, one call each)")
-    if len(memories) > 1 and not _same_rules(memories):
-        for args in zip(memories, scans, odom_poses, scan_times, drifts, strict=True):
-            add_scans(*([a] for a in args))
+    if not len(scans) == len(memories) == len(odom_poses) == len(scan_times) == len(drifts):
+        raise ValueError("add_scans needs one scan, pose, time and drift per memory")
+    if not memories:
         return
+    beam_lo = _offsets([len(scan.hit) for scan in scans])
+    hits = _scratch("hits", beam_lo[-1], np.bool_)
+    np.concatenate([scan.hit for scan in scans], out=hits, casting="unsafe")
+    n_hits = _scratch("n_hits", len(scans), np.int64)
+    _count_hits(hits, np.array(beam_lo, dtype=np.int64), n_hits)
     batch = []
-    for mem, scan, pose, t, drift in zip(memories, scans, odom_poses, scan_times, drifts, strict=True):
+    for k, (mem, scan, pose, t, drift, n_hit) in enumerate(
+        zip(memories, scans, odom_poses, scan_times, drifts, n_hits.tolist(), strict=True)
+    ):
         drift = mem.drift if drift is None else float(drift)
-        if not np.any(scan.hit):
+        if not n_hit:  # not np.any(scan.hit)
             if mem.trust_empty_scans and not mem._expects_returns(pose, t):
                 mem.informed_time = t
             continue
-        batch.append((mem, scan, pose, float(t), drift))
+        batch.append((mem, scan, pose, float(t), drift, beam_lo[k]))
     if not batch:
         return
-    first = batch[0][0]
     W = len(batch)
-    n_fresh = np.array([len(scan.points) for _, scan, _, _, _ in batch])
-    n_old = np.array([len(mem._P) for mem, _, _, _, _ in batch])
-    fresh = np.concatenate([pose.transform(scan.points) for _, scan, pose, _, _ in batch])
-    anchor = fresh.copy()
-    anchor_time = np.repeat([t for _, _, _, t, _ in batch], n_fresh)
-    pts = np.concatenate([scan.points for _, scan, _, _, _ in batch])
-    hit_ranges = np.concatenate([scan.hit_ranges for _, scan, _, _, _ in batch])
-    old = [mem for mem, _, _, _, _ in batch]
-    if n_old.any():
-        P = np.concatenate([m._P for m in old])
-        # The remembered points in each scan's body frame (where the beams are).
-        q = np.concatenate([pose.inverse().transform(m._P) for m, (_, _, pose, _, _) in zip(old, batch, strict=True)])
-        theta_q = np.arctan2(q[:, 1], q[:, 0])
-        w_old = np.repeat(np.arange(W), n_old)
-        w_fresh = np.repeat(np.arange(W), n_fresh)
-        px, py = pts[:, 0], pts[:, 1]
-        theta_p = np.arctan2(py, px)
-        old_anchor = np.concatenate([m._anchor for m in old])
-        old_anchor_time = np.concatenate([m._anchor_time for m in old])
-        ia, ib = _inherit(first, fresh, px, py, theta_p, hit_ranges, P, theta_q, old_anchor, w_fresh, w_old, W)
-        if len(ia):
-            anchor[ia] = old_anchor[ib]
-            anchor_time[ia] = old_anchor_time[ib]
-        ranges = np.stack([scan.ranges for _, scan, _, _, _ in batch])
-        hits = np.stack([scan.hit for _, scan, _, _, _ in batch])
-        drift_now = np.array([d for _, _, _, _, d in batch])[w_old]
-        old_drift = np.concatenate([m._drift for m in old])
-        keep = _clear(first, q, theta_q, w_old, old_drift, drift_now, ranges, hits, px, py, theta_p, w_fresh, W)
-        # What every memory keeps, in one selection per field (then each memory's slice).
-        kept = (
-            P[keep], np.concatenate([m._time for m in old])[keep], old_drift[keep],
-            np.concatenate([m._range for m in old])[keep], old_anchor[keep], old_anchor_time[keep],
-        )  # fmt: skip
-        n_kept = np.bincount(w_old[keep], minlength=W)
-    else:
-        empty, empty_xy = np.zeros(0), np.zeros((0, 2))  # every memory is empty
-        kept = (empty_xy, empty, empty, empty, empty_xy, empty)
-        n_kept = np.zeros(W, dtype=int)
-    fresh_time = np.repeat([t for _, _, _, t, _ in batch], n_fresh)
-    fresh_drift = np.repeat([d for _, _, _, _, d in batch], n_fresh)
-    added = (fresh, fresh_time, fresh_drift, hit_ranges, anchor, anchor_time)
-    o_fresh, o_kept = np.cumsum(n_fresh) - n_fresh, np.cumsum(n_kept) - n_kept
+    pts = [np.asarray(scan.points, dtype=float) for _, scan, _, _, _, _ in batch]
+    old = [mem for mem, _, _, _, _, _ in batch]
+    frames = _LAST_FRAMES.frames = _Frames([b[2] for b in batch])
+    f_off, o_off = _offsets([len(p) for p in pts]), _offsets([len(m._P) for m in old])
+    fresh, q = _scratch("fresh", f_off[-1], cols=2), _scratch("q", o_off[-1], cols=2)
+    rules = []
+    for k, (mem, scan, _, _, _, _) in enumerate(batch):
+        np.matmul(pts[k], frames.rot_t[k], out=fresh[f_off[k] : f_off[k + 1]])  # pose.transform, less the shift
+        if o_off[k + 1] > o_off[k]:
+            np.matmul(mem._P, frames.inv_t[k], out=q[o_off[k] : o_off[k + 1]])  # pose.inverse().transform, less it
+        n = len(mem.beam_angles)
+        if len(scan.ranges) != n or len(scan.hit) != n:
+            raise ValueError(f"a scan of {len(scan.ranges)} ranges and {len(scan.hit)} hits for {n} beams")
+        rules += (mem.beam_spacing, mem.range_tolerance, mem.static_drift, mem.beam_angles[0], n,
+                  mem.full_circle, mem.trust_no_returns, _cells_for(mem.beam_spacing))  # fmt: skip
+    f_off_a, o_off_a = np.array(f_off, dtype=np.int64), np.array(o_off, dtype=np.int64)
+    _add_translations(fresh, f_off_a, q, o_off_a, frames.shift)
+    n_old = o_off[-1]
+    P, o_anchor = (
+        _concatenate("P", [m._P for m in old], n_old, 2),
+        _concatenate("A", [m._anchor for m in old], n_old, 2),
+    )
+    o_time, o_drift = (
+        _concatenate("t", [m._time for m in old], n_old),
+        _concatenate("d", [m._drift for m in old], n_old),
+    )
+    o_range = _concatenate("r", [m._range for m in old], n_old)
+    o_anchor_time = _concatenate("at", [m._anchor_time for m in old], n_old)
+    theta_q = _scratch("theta_q", n_old)
+    np.arctan2(q[:, 1], q[:, 0], out=theta_q)
+    ranges = _scratch("ranges", beam_lo[-1])
+    np.concatenate([scan.ranges for scan in scans], out=ranges, casting="same_kind")
+    out_off = [a + b for a, b in zip(f_off, o_off, strict=True)]
+    total = out_off[-1]
+    out = (
+        np.empty((total, 2)),
+        np.empty(total),
+        np.empty(total),
+        np.empty(total),
+        np.empty((total, 2)),
+        np.empty(total),
+    )
+    n_out = _scratch("n_out", W, np.int64)
+    _fuse_kernel(
+        fresh, _concatenate("pts", pts, f_off[-1], 2), ranges, hits, np.array([b[5] for b in batch], dtype=np.int64),
+        f_off_a, P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off_a,
+        np.array([b[3] for b in batch]), np.array([b[4] for b in batch]), np.array(rules, dtype=float).reshape(W, 8),
+        np.array(out_off, dtype=np.int64), *out, n_out,
+    )  # fmt: skip
+    lengths = n_out.tolist()
+    if min(lengths) < 0:
+        raise ValueError("a scan's points must be its hit beams' returns, one each")
     for k, mem in enumerate(old):
-        a, b = o_fresh[k], o_fresh[k] + n_fresh[k]
-        c, e = o_kept[k], o_kept[k] + n_kept[k]
-        mem._P, mem._time, mem._drift, mem._range, mem._anchor, mem._anchor_time = (
-            np.concatenate([was[c:e], new[a:b]]) for was, new in zip(kept, added, strict=True)
-        )
+        a, b = out_off[k], out_off[k] + lengths[k]
+        mem._P, mem._time, mem._drift, mem._range, mem._anchor, mem._anchor_time = (x[a:b] for x in out)
         mem.informed_time = batch[k][3]
 
 
@@ -445,50 +754,44 @@ def query_batch(
     nows: Sequence[float],
     t_ends: Sequence[float],
 ) -> list[FusedPoints]:
-    """``[memories[i].query(odom_poses[i], nows[i], t_ends[i])]`` (distinct memories), the ageing,
-    the reach test and the inflations of all of them in one set of numpy calls; each result and
-    each memory as its own ``query`` leaves them (the same operations on the same values)."""
-    if len(memories) > 1:
-        first = memories[0]
-        key = (first.max_age, first.static_after, first.mover_speed, first.max_inflation, first.keep_radius)
-        rules = [(m.max_age, m.static_after, m.mover_speed, m.max_inflation, m.keep_radius) for m in memories]
-        if any(r != key for r in rules) or len({id(m) for m in memories}) != len(memories):
-            return [
-                query_batch([m], [p], [n], [t])[0]
-                for m, p, n, t in zip(memories, odom_poses, nows, t_ends, strict=True)
-            ]
-    first = memories[0]
-    counts = np.array([len(m._P) for m in memories])
-    now = np.repeat(np.asarray(nows, dtype=float), counts)
-    t_end = np.repeat(np.asarray(t_ends, dtype=float), counts)
-    seen = np.concatenate([m._time for m in memories])
-    age = now - seen
-    keep = age <= first.max_age + 1e-9
-    moving = now - np.concatenate([m._anchor_time for m in memories]) < first.static_after - 1e-9
-    if first.mover_speed > 0.0:
-        keep &= ~moving | (first.mover_speed * (t_end - seen) <= first.max_inflation)
-    q = np.concatenate([pose.inverse().transform(m._P) for m, pose in zip(memories, odom_poses, strict=True)])
-    keep &= np.hypot(q[:, 0], q[:, 1]) <= first.keep_radius
-    drift = np.repeat([m.drift for m in memories], counts)
-    inflation = (drift - np.concatenate([m._drift for m in memories])) + np.where(
-        moving, first.mover_speed * (t_end - seen), 0.0
-    )
-    everything = bool(keep.all())
-    if not everything:
-        q, age, inflation = q[keep], age[keep], inflation[keep]
-    ranges = np.concatenate([m._range for m in memories])
-    ranges = ranges if everything else ranges[keep]
-    kept = (
-        counts if everything else np.bincount(np.repeat(np.arange(len(memories)), counts)[keep], minlength=len(counts))
-    )
+    """``[memories[i].query(odom_poses[i], nows[i], t_ends[i])]``, in one compiled pass over all of
+    them (of any rules; a memory given twice is queried twice, in order); each result and each
+    memory as its own ``query`` leaves them."""
+    W = len(memories)
+    if W > 1 and len({id(m) for m in memories}) != W:
+        return [
+            query_batch([m], [p], [n], [t])[0] for m, p, n, t in zip(memories, odom_poses, nows, t_ends, strict=True)
+        ]
+    if not W:
+        return []
+    # The frames of the poses the last fusion saw (mostly these), the others' anew.
+    last = getattr(_LAST_FRAMES, "frames", None)
+    found = [last.find(pose) for pose in odom_poses] if last is not None else [-1] * W
+    if min(found) < 0:
+        frames, found = _Frames(odom_poses), list(range(W))
+    else:
+        frames = last
+    off = _offsets([len(m._P) for m in memories])
+    N = off[-1]
+    Mq = _scratch("Mq", N, cols=2)
+    args = []
+    for k, (m, now, t_end, f) in enumerate(zip(memories, nows, t_ends, found, strict=True)):
+        if off[k + 1] > off[k]:
+            np.matmul(m._P, frames.inv_t[f], out=Mq[off[k] : off[k + 1]])  # pose.inverse().transform, less the shift
+        args += (now, t_end, m.drift, m.max_age, m.static_after, m.mover_speed, m.max_inflation, m.keep_radius, f)
+    args_a = np.array(args, dtype=float).reshape(W, 9)
+    q, ranges, inflation, age = np.empty((N, 2)), np.empty(N), np.empty(N), np.empty(N)
+    keep, n_kept = _scratch("keep", N, np.bool_), _scratch("n_kept", W, np.int64)
+    _query_kernel(
+        Mq, _concatenate("qt", [m._time for m in memories], N), _concatenate("qd", [m._drift for m in memories], N),
+        _concatenate("qr", [m._range for m in memories], N), _concatenate("qa", [m._anchor_time for m in memories], N),
+        np.array(off, dtype=np.int64), args_a, frames.shift, q, ranges, inflation, age, keep, n_kept,
+    )  # fmt: skip
     out = []
-    start = start_all = 0
-    for m, n_all, n, t_e in zip(memories, counts, kept, t_ends, strict=True):
-        if n != n_all:
-            m._keep(keep[start_all : start_all + n_all])
-        sl = slice(start, start + n)
+    for m, a, b, n, t_e in zip(memories, off, off[1:], n_kept.tolist(), t_ends, strict=False):
+        if n != b - a:
+            m._keep(keep[a:b])
         informed = m.informed_time is not None
         unseen = m.mover_speed * (t_e - m.informed_time) if informed else math.inf
-        out.append(FusedPoints(q[sl], ranges[sl], inflation[sl], unseen, informed, age[sl]))
-        start, start_all = start + n, start_all + n_all
+        out.append(FusedPoints(q[a : a + n], ranges[a : a + n], inflation[a : a + n], unseen, informed, age[a : a + n]))
     return out

@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 
+from envs import obstacle_memory
 from envs.lidar import LidarScan
 from envs.obstacle_memory import ObstacleMemory, add_scans, query_batch
 from envs.raycast import cast_rays
@@ -263,3 +264,82 @@ def test_edge_bearings_and_points_near_the_robot(full):
             _same_state(new, old, f"queried {k} {i}")
             new.add_motion(np.array([0.01, 0.0, 0.02]))
             old.add_motion(np.array([0.01, 0.0, 0.02]))
+
+
+@pytest.mark.parametrize("cells", [16, 4096])
+def test_neighbour_searches_with_coarse_and_fine_bearing_cells(monkeypatch, cells):
+    """The searches take their candidates from bearing cells (about one per beam): with cells far
+    finer than the windows, a window too narrow would miss pairs; with coarse ones every cell
+    holds many candidates. Either way the memories equal the reference."""
+    monkeypatch.setattr(obstacle_memory, "_cells_for", lambda spacing: cells)
+    seen = _run(40, ["clean", "faults", "partial", "narrow"], steps=60, batched=True)
+    assert seen["inherited"] > 0 and seen["cleared"] > 0
+
+
+def _rotate(v: np.ndarray, angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+
+
+def _tangent_scan(rng, angles, spacing, rt, old: np.ndarray, max_range: float) -> LidarScan:
+    """A scan (body frame = the frame of ``old``) whose returns lie on the edges of the searches'
+    windows: for a remembered point ``q`` a return at the tangent of the circle of radius
+    ``reach`` (half a beam gap plus the tolerance) about ``q``, just inside or just outside it, the
+    beams around ``q`` returning short (so only that return can clear it); a return ``a`` that
+    has a remembered point at the tangent of its own circle (radius a beam gap at its range)."""
+    n = len(angles)
+    ranges, hit, pts = np.full(n, max_range), np.zeros(n, dtype=bool), {}
+    for q in old[rng.permutation(len(old))[: max(1, len(old) // 2)]]:
+        d = math.hypot(q[0], q[1])
+        k0 = int(math.floor((math.atan2(q[1], q[0]) - angles[0]) / spacing)) % n
+        side = 1.0 - 1e-7 if rng.random() < 0.7 else 1.0 + 1e-7
+        if rng.random() < 0.5:  # the clearing's window, about q
+            reach = (0.5 * spacing * d + rt) * side
+            if reach >= d:
+                continue
+            p = _rotate(q, rng.choice([-1.0, 1.0]) * math.asin(reach / d)) * (math.sqrt(d * d - reach * reach) / d)
+            for k in (k0, (k0 + 1) % n):
+                if k not in pts:
+                    ranges[k], hit[k], pts[k] = 0.5 * d, True, p
+                    p = rng.uniform(-0.2, 0.2, 2)  # the other beam's return: near the robot
+        else:  # the chain's window, about a fresh return a
+            k = int(rng.integers(n))
+            if k in pts:
+                continue
+            r = float(rng.uniform(0.2, max_range - 0.1))
+            gap = (spacing * r + rt) * side
+            ranges[k], hit[k], pts[k] = r, True, q + gap * rng.choice([-1.0, 1.0]) * _rotate(q / d, 0.5 * math.pi)
+    if not hit.any():
+        hit[0], pts[0] = True, np.array([1.0, 0.0])
+    keys = np.flatnonzero(hit)
+    return LidarScan(ranges, hit, angles, np.array([pts[k] for k in keys]))
+
+
+@pytest.mark.parametrize("cells", [None, 4096])
+@pytest.mark.parametrize("full", [True, False])
+def test_returns_on_the_edges_of_the_windows(monkeypatch, full, cells):
+    """Pairs just inside and just outside the distances, at the widest bearing offset they can
+    have (the tangent of the circle): every search finds those inside (both clear and chain as
+    the reference does), including across +-pi."""
+    rng = np.random.default_rng(11 + full)
+    angles, spacing, _ = _beams(360, 2 * math.pi) if full else _beams(121, 1.5 * math.pi)
+    args = dict(beam_angles=angles, beam_spacing=spacing, max_range=4.0, full_circle=full, range_tolerance=0.03,
+                trust_no_returns=False)  # fmt: skip
+    for trial in range(60):
+        mems = [(ObstacleMemory(**args), reference.ObstacleMemory(**args)) for _ in range(1 + trial % 3)]
+        pose = Pose2D(0.0, 0.0, 0.0)
+        for step in range(3):
+            scans = []
+            for new, _ in mems:
+                if not len(new):
+                    r = rng.uniform(0.1, 3.8, 40)
+                    b = rng.uniform(-math.pi, math.pi, 40)
+                    b[:8] = rng.choice([-1.0, 1.0], 8) * (math.pi - rng.uniform(0, 0.05, 8))  # around +-pi
+                    scans.append(_scan_from_points(angles, np.stack([r * np.cos(b), r * np.sin(b)], axis=1), 4.0))
+                else:
+                    scans.append(_tangent_scan(rng, angles, spacing, 0.03, new._P, 4.0))
+            t = 0.02 * step
+            add_scans([m[0] for m in mems], scans, [pose] * len(mems), [t] * len(mems), [None] * len(mems))
+            reference.add_scans([m[1] for m in mems], scans, [pose] * len(mems), [t] * len(mems), [None] * len(mems))
+            for i, (new, old) in enumerate(mems):
+                _same_state(new, old, f"trial {trial} step {step} world {i}")
