@@ -304,16 +304,25 @@ def _hypot_le(x: float, y: float, bound: float) -> bool:
     return math.hypot(x, y) <= bound
 
 
+#: ``asin(x) <= x + _ASIN3 x^3`` on ``[0, 1]`` (the series of ``asin(x) - x`` has positive
+#: coefficients summing to ``pi / 2 - 1``): a window bound without the arcsine.
+_ASIN3 = 0.5708
+
+
 @_njit()
-def _window(theta: float, reach: float, dist: float) -> float:
-    """Half-width of the bearings within ``reach`` of a point at ``dist`` at bearing ``theta``, as
-    :func:`_half_angle` (``math.asin``: the window only picks candidates, and its slack dwarfs
-    the last-bit difference to numpy's); ``pi`` for every bearing."""
-    g = reach + _WINDOW_SLACK
-    if g >= dist:
-        return math.pi
-    half = math.asin(g / dist) + _WINDOW_SLACK
-    return math.pi if half >= 0.5 * math.pi else half
+def _windows(theta: np.ndarray, x: np.ndarray, y: np.ndarray, reach: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """For points at bearings ``theta`` and positions ``(x, y)`` (scan frame), the bearings
+    ``lo .. hi`` (circularly, possibly past +-pi) holding every point within ``reach`` of each:
+    :func:`_half_angle`'s windows, widened (``asin`` bounded by its cubic), ``lo = -inf`` for a
+    window over every bearing. No branches: the loop runs in SIMD."""
+    for i in range(len(theta)):
+        g = reach[i] + _WINDOW_SLACK
+        s = math.sqrt(x[i] * x[i] + y[i] * y[i])
+        r = g / s
+        half = r + _ASIN3 * r * r * r + _WINDOW_SLACK
+        every = not (g < s and half < 0.5 * math.pi)  # (NaN too)
+        lo[i] = -math.inf if every else theta[i] - half
+        hi[i] = math.inf if every else theta[i] + half
 
 
 @_njit()
@@ -328,45 +337,39 @@ def _cell(x: float, inv: float, nc: int) -> int:
 
 
 @_njit()
-def _bucket(theta: np.ndarray, lo: int, hi: int, nc: int, start: np.ndarray, order: np.ndarray) -> None:
+def _span(lo: float, hi: float, inv: float, nc: int) -> tuple[int, int, int, int]:
+    """The bearing cells ``a0 .. a1`` and ``b0 .. b1`` (the second range empty, ``b1 < b0``,
+    unless the window passes +-pi) holding every bearing of the window ``lo .. hi`` (of
+    :func:`_windows`), circularly; every cell for a window over every bearing."""
+    if lo == -math.inf:
+        return 0, nc - 1, 0, -1
+    if hi > math.pi:
+        return _cell(lo, inv, nc), nc - 1, 0, _cell(hi - 2.0 * math.pi, inv, nc)
+    if lo < -math.pi:
+        return 0, _cell(hi, inv, nc), _cell(lo + 2.0 * math.pi, inv, nc), nc - 1
+    return _cell(lo, inv, nc), _cell(hi, inv, nc), 0, -1
+
+
+@_njit()
+def _bucket(theta: np.ndarray, lo: int, hi: int, nc: int, start: np.ndarray, order: np.ndarray, cell: np.ndarray):
     """Counting sort of the points ``lo .. hi - 1`` by bearing cell (``nc`` cells over
     ``[-pi, pi]``): cell ``c`` holds the points ``order[start[c] : start[c + 1]]``, in order."""
     inv = nc / (2.0 * math.pi)
     for c in range(nc + 1):
         start[c] = 0
     for i in range(lo, hi):
-        start[_cell(theta[i], inv, nc) + 1] += 1
+        c = _cell(theta[i], inv, nc)
+        cell[i - lo] = c
+        start[c + 1] += 1
     for c in range(nc):
         start[c + 1] += start[c]
     fill = start[nc + 1 :]  # the next free slot of each cell
     for c in range(nc):
         fill[c] = start[c]
     for i in range(lo, hi):
-        c = _cell(theta[i], inv, nc)
+        c = cell[i - lo]
         order[fill[c]] = i
         fill[c] += 1
-
-
-@_njit()
-def _span(theta: float, reach: float, dist: float, nc: int) -> tuple[int, int, int, int]:
-    """The bearing cells ``a0 .. a1`` and ``b0 .. b1`` (each empty where last < first) that hold
-    every bearing within :func:`_half_angle` ``(reach, dist)`` of ``theta``, circularly (the
-    second range: the part of the window past +-pi); every cell where that is every bearing.
-    ``math.asin`` here: the window only picks candidates (each is then tested on its distance),
-    and its slack dwarfs the last-bit difference to numpy's."""
-    g = reach + _WINDOW_SLACK
-    if not g < dist:  # (NaN too)
-        return 0, nc - 1, 0, -1
-    half = math.asin(g / dist) + _WINDOW_SLACK
-    if not half < 0.5 * math.pi:
-        return 0, nc - 1, 0, -1
-    inv = nc / (2.0 * math.pi)
-    lo, hi = theta - half, theta + half
-    if hi > math.pi:
-        return _cell(lo, inv, nc), nc - 1, 0, _cell(hi - 2.0 * math.pi, inv, nc)
-    if lo < -math.pi:
-        return 0, _cell(hi, inv, nc), _cell(lo + 2.0 * math.pi, inv, nc), nc - 1
-    return _cell(lo, inv, nc), _cell(hi, inv, nc), 0, -1
 
 
 @_njit(numba.void(_W2, _I1, _W2, _I1, _F2))
@@ -395,45 +398,48 @@ def _count_hits(hits: np.ndarray, beam_off: np.ndarray, counts: np.ndarray) -> N
 
 @_njit(
     numba.void(
-        _F2, _F2, _F1, _B1, _I1, _I1,  # fresh returns, the scans, offsets
+        _F2, _F2, _F1, _F1, _B1, _I1, _I1,  # fresh returns, the scans, offsets
         _F2, _F2, _F1, _F1, _F1, _F1, _F2, _F1, _I1,  # remembered points, offsets
         _F1, _F1, _F2, _I1,  # times, drifts, rules, output offsets
         _W2, _W1, _W1, _W1, _W2, _W1, _WI1,  # the new memories, their lengths
     )
 )  # fmt: skip
 def _fuse_kernel(
-    fresh, pts, ranges, hits, beam_lo, f_off,
+    fresh, pts, theta_p, ranges, hits, beam_lo, f_off,
     P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off,
     times, drifts, rules, out_off,
     out_P, out_time, out_drift, out_range, out_anchor, out_anchor_time, n_out,
 ):  # fmt: skip
     """:func:`add_scans` for the worlds ``w`` of a batch. World ``w`` has the fresh returns
-    ``f_off[w] .. f_off[w + 1] - 1`` (``fresh`` odometry frame, ``pts`` body frame of its scan),
-    the beams ``beam_lo[w] ..`` (``ranges``, ``hits``), the remembered points ``o_off[w] ..``
-    (``P`` odometry frame, ``q`` and bearings ``theta_q`` in the scan's body frame, with their
-    times, drift bounds, ranges and chains), the scan's time and drift bound, and its memory's
-    rules (row ``w`` of ``rules``, columns ``_BS ..``). Writes each world's new memory, the kept
-    points in order and then the fresh ones, from ``out_off[w]``, and its length into
-    ``n_out[w]`` (``-1``: the scan's points are not one per hit beam)."""
+    ``f_off[w] .. f_off[w + 1] - 1`` (``fresh`` odometry frame, ``pts`` and bearings ``theta_p``
+    body frame of its scan), the beams ``beam_lo[w] ..`` (``ranges``, ``hits``), the remembered
+    points ``o_off[w] ..`` (``P`` odometry frame, ``q`` and bearings ``theta_q`` in the scan's
+    body frame, with their times, drift bounds, ranges and chains), the scan's time and drift
+    bound, and its memory's rules (row ``w`` of ``rules``, columns ``_BS ..``). Writes each
+    world's new memory, the kept points in order and then the fresh ones, from ``out_off[w]``,
+    and its length into ``n_out[w]`` (``-1``: the scan's points are not one per hit beam)."""
     W = len(f_off) - 1
-    max_nc, n_fresh, n_old = 1, 0, 0
+    max_nc, n_fresh, n_old = 1, 1, 1
     for w in range(W):
         max_nc = max(max_nc, int(rules[w, _NC]))
         n_fresh = max(n_fresh, f_off[w + 1] - f_off[w])
         n_old = max(n_old, o_off[w + 1] - o_off[w])
     f_start, o_start = np.empty(2 * max_nc + 1, np.int64), np.empty(2 * max_nc + 1, np.int64)
     f_order, o_order = np.empty(n_fresh, np.int64), np.empty(n_old, np.int64)
+    cells = np.empty(max(n_fresh, n_old), np.int64)
     sx, sy = np.empty(n_old), np.empty(n_old)  # the remembered points in cell order
-    hit_ranges, inherit = np.empty(n_fresh), np.empty(n_fresh, np.int64)
-    # The fresh returns' bearings: they only pick candidates, so the C library's arctangent
-    # (numpy's differs in the last bit) does, as the windows' slack dwarfs the difference.
-    theta_p = np.empty(max(f_off[W], 1))
+    hit_ranges, reach = np.empty(n_fresh), np.empty(max(n_fresh, n_old))
+    w_lo, w_hi = np.empty(max(n_fresh, n_old)), np.empty(max(n_fresh, n_old))
+    inherit = np.empty(n_fresh, np.int64)
     keep = np.empty(n_old, np.bool_)
+    k_low, near = np.empty(n_old, np.int64), np.empty(n_old, np.int64)
+    nx, ny, nt = np.empty(n_old), np.empty(n_old), np.empty(n_old)
     for w in range(W):
         f0, f1, o0, o1, b0 = f_off[w], f_off[w + 1], o_off[w], o_off[w + 1], beam_lo[w]
         nf, no = f1 - f0, o1 - o0
         bs, rt, sd, a0 = rules[w, _BS], rules[w, _RT], rules[w, _SD], rules[w, _A0]
         n, nc = int(rules[w, _NB]), int(rules[w, _NC])
+        inv = nc / (2.0 * math.pi)
         full, trust = rules[w, _FULL] != 0.0, rules[w, _TRUST] != 0.0
         t, drift = times[w], drifts[w]
         # The ranges of the hit beams, in beam order (``scan.hit_ranges``).
@@ -446,41 +452,46 @@ def _fuse_kernel(
         if m != nf:
             n_out[w] = -1
             continue
-        for i in range(f0, f1):
-            theta_p[i] = math.atan2(pts[i, 1], pts[i, 0])
         # Chains (``_inherit``): the nearest remembered point within a beam gap (at the return's
         # range) of each fresh return, the lowest index on a tie, continues its chain if within
         # static_drift of the chain's first sighting.
-        if no:
-            _bucket(theta_q, o0, o1, nc, o_start, o_order)
-            for s in range(no):
-                sx[s], sy[s] = P[o_order[s], 0], P[o_order[s], 1]
         for i in range(nf):
             inherit[i] = -1
-            if not no:
-                continue
-            px, py = pts[f0 + i, 0], pts[f0 + i, 1]
-            gap = bs * hit_ranges[i] + rt
-            a_0, a_1, b_0, b_1 = _span(theta_p[f0 + i], gap, math.sqrt(px * px + py * py), nc)
-            fx, fy = fresh[f0 + i, 0], fresh[f0 + i, 1]
-            best, best_j = math.inf, _NONE
-            for lo, hi in ((a_0, a_1), (b_0, b_1)):
-                for s in range(o_start[lo], o_start[hi + 1] if hi >= lo else o_start[lo]):
-                    dx, dy = fx - sx[s], fy - sy[s]
-                    d = math.sqrt(dx * dx + dy * dy)
-                    if d <= gap and (d < best or (d == best and o_order[s] < best_j)):
-                        best, best_j = d, o_order[s]
-            if best_j != _NONE and _hypot_le(fx - o_anchor[best_j, 0], fy - o_anchor[best_j, 1], sd):
-                inherit[i] = best_j
+        if no:
+            _bucket(theta_q, o0, o1, nc, o_start, o_order, cells)
+            for s in range(no):
+                sx[s], sy[s] = P[o_order[s], 0], P[o_order[s], 1]
+            for i in range(nf):
+                reach[i] = bs * hit_ranges[i] + rt
+            _windows(theta_p[f0:f1], pts[f0:f1, 0], pts[f0:f1, 1], reach[:nf], w_lo[:nf], w_hi[:nf])
+            for i in range(nf):
+                a_0, a_1, b_0, b_1 = _span(w_lo[i], w_hi[i], inv, nc)
+                fx, fy, gap = fresh[f0 + i, 0], fresh[f0 + i, 1], reach[i]
+                # sqrt(d2) > gap surely where d2 > gap2 (sqrt rounds correctly): most candidates.
+                gap2 = gap * gap * (1.0 + 1e-12) if gap > 1e-100 else math.inf
+                best, best_j = math.inf, _NONE
+                for lo, hi in ((a_0, a_1), (b_0, b_1)):
+                    for s in range(o_start[lo], o_start[hi + 1] if hi >= lo else o_start[lo]):
+                        dx, dy = fx - sx[s], fy - sy[s]
+                        d2 = dx * dx + dy * dy
+                        if d2 > gap2:
+                            continue
+                        d = math.sqrt(d2)
+                        if d <= gap and (d < best or (d == best and o_order[s] < best_j)):
+                            best, best_j = d, o_order[s]
+                if best_j != _NONE and _hypot_le(fx - o_anchor[best_j, 0], fy - o_anchor[best_j, 1], sd):
+                    inherit[i] = best_j
         # Clearing (``_clear``): a point both of whose beams returned is forgotten when both
         # returned at least as far as it, less the tolerance, or, both hits, a fresh return lies
         # within half a beam gap (at its range) plus the tolerance of it. Its distance decides by
         # ``sqrt`` where that is far enough from the edge, else by ``hypot`` as numpy's.
-        bucketed = False
+        for i in range(no):  # (SIMD)
+            k_low[i] = int(math.floor((theta_q[o0 + i] - a0) / bs))
+        n_near = 0
         half_bs = 0.5 * bs
         for i in range(no):
             keep[i] = True
-            k0 = int(math.floor((theta_q[o0 + i] - a0) / bs))
+            k0 = k_low[i]
             k1 = k0 + 1
             if full:
                 if not 0 <= k0 < n - 1:
@@ -496,7 +507,6 @@ def _fuse_kernel(
             # seen = r0 >= dist - tol and r1 >= dist - tol, with dist = hypot(qx, qy)
             v = math.sqrt(qx * qx + qy * qy) - tol
             mv = 1e-12 * (abs(v) + 2.0 * abs(tol)) + 1e-150
-            dist = -1.0
             if r0 >= v + mv and r1 >= v + mv:
                 seen = True
             elif r0 < v - mv or r1 < v - mv:
@@ -506,35 +516,44 @@ def _fuse_kernel(
                 seen = r0 >= dist - tol and r1 >= dist - tol
             if seen:
                 keep[i] = False
-                continue
-            if not (h0 and h1):
-                continue
-            if not bucketed:
-                _bucket(theta_p, f0, f1, nc, f_start, f_order)
-                bucketed = True
-            # A fresh return within reach = half_bs * dist + tol? Told from sqrt's distance where
-            # clear of the edge by far more than its rounding, else from hypot's.
-            ds = math.sqrt(qx * qx + qy * qy) if dist < 0.0 else dist
-            reach = half_bs * ds + tol
-            mr = 1e-12 * (abs(reach) + abs(tol)) + 1e-150 if dist < 0.0 else 0.0
-            a_0, a_1, b_0, b_1 = _span(theta_q[o0 + i], reach + mr, ds, nc)
-            for lo, hi in ((a_0, a_1), (b_0, b_1)):
-                for s in range(f_start[lo], f_start[hi + 1] if hi >= lo else f_start[lo]):
-                    j = f_order[s]
-                    dx, dy = qx - pts[j, 0], qy - pts[j, 1]
-                    d = math.sqrt(dx * dx + dy * dy)
-                    if not d <= reach + mr:
-                        continue
-                    if d > reach - mr:  # too close to tell: the exact reach
-                        if dist < 0.0:
-                            dist = math.hypot(qx, qy)
-                            reach, mr = half_bs * dist + tol, 0.0
-                        if not d <= reach:
+            elif h0 and h1:  # a fresh return near it? (below)
+                near[n_near] = i
+                n_near += 1
+        if n_near:
+            _bucket(theta_p, f0, f1, nc, f_start, f_order, cells)
+            for k in range(n_near):
+                i = o0 + near[k]
+                qx, qy = q[i, 0], q[i, 1]
+                tol = rt + (drift - o_drift[i])
+                r = half_bs * math.sqrt(qx * qx + qy * qy) + tol
+                nx[k], ny[k], nt[k] = qx, qy, theta_q[i]
+                reach[k] = r + 1e-12 * (abs(r) + abs(tol)) + 1e-150  # (holds hypot's reach)
+            _windows(nt[:n_near], nx[:n_near], ny[:n_near], reach[:n_near], w_lo[:n_near], w_hi[:n_near])
+            for k in range(n_near):
+                i = near[k]
+                qx, qy = q[o0 + i, 0], q[o0 + i, 1]
+                tol = rt + (drift - o_drift[o0 + i])
+                # reach = half_bs * hypot(qx, qy) + tol, told from sqrt's where clear of the edge
+                reach_ap = half_bs * math.sqrt(qx * qx + qy * qy) + tol
+                mr = 1e-12 * (abs(reach_ap) + abs(tol)) + 1e-150
+                exact = False
+                a_0, a_1, b_0, b_1 = _span(w_lo[k], w_hi[k], inv, nc)
+                for lo, hi in ((a_0, a_1), (b_0, b_1)):
+                    for s in range(f_start[lo], f_start[hi + 1] if hi >= lo else f_start[lo]):
+                        j = f_order[s]
+                        dx, dy = qx - pts[j, 0], qy - pts[j, 1]
+                        d = math.sqrt(dx * dx + dy * dy)
+                        if not d <= reach_ap + mr:
                             continue
-                    keep[i] = False
-                    break
-                if not keep[i]:
-                    break
+                        if d > reach_ap - mr:  # too close to tell: the exact reach
+                            if not exact:
+                                reach_ap, mr, exact = half_bs * math.hypot(qx, qy) + tol, 0.0, True
+                            if not d <= reach_ap:
+                                continue
+                        keep[i] = False
+                        break
+                    if not keep[i]:
+                        break
         # The new memory: the kept points in order, then the fresh returns.
         o = out_off[w]
         for i in range(no):
@@ -733,8 +752,11 @@ def add_scans(
         np.empty(total),
     )
     n_out = _scratch("n_out", W, np.int64)
+    pts_all = _concatenate("pts", pts, f_off[-1], 2)
+    theta_p = _scratch("theta_p", f_off[-1])
+    np.arctan2(pts_all[:, 1], pts_all[:, 0], out=theta_p)
     _fuse_kernel(
-        fresh, _concatenate("pts", pts, f_off[-1], 2), ranges, hits, np.array([b[5] for b in batch], dtype=np.int64),
+        fresh, pts_all, theta_p, ranges, hits, np.array([b[5] for b in batch], dtype=np.int64),
         f_off_a, P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off_a,
         np.array([b[3] for b in batch]), np.array([b[4] for b in batch]), np.array(rules, dtype=float).reshape(W, 8),
         np.array(out_off, dtype=np.int64), *out, n_out,

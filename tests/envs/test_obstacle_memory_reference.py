@@ -343,3 +343,24 @@ def test_returns_on_the_edges_of_the_windows(monkeypatch, full, cells):
             reference.add_scans([m[1] for m in mems], scans, [pose] * len(mems), [t] * len(mems), [None] * len(mems))
             for i, (new, old) in enumerate(mems):
                 _same_state(new, old, f"trial {trial} step {step} world {i}")
+
+
+def test_a_tie_for_the_nearest_goes_to_the_lowest_index():
+    """Two remembered points exactly as far from a fresh return, on either side of its bearing,
+    the later one (higher index) at the lower bearing: the chain continues from the earlier one,
+    as the reference's ``np.minimum.reduceat`` over the indices picks it."""
+    angles, spacing, _ = _beams(360, 2 * math.pi)
+    args = dict(beam_angles=angles, beam_spacing=spacing, max_range=4.0, full_circle=True, trust_no_returns=False)
+
+    def scan(beam: int, point: tuple[float, float]) -> LidarScan:
+        ranges, hit = np.full(360, 4.0), np.zeros(360, dtype=bool)
+        ranges[beam], hit[beam] = math.hypot(*point), True
+        return LidarScan(ranges, hit, angles, np.array([point]))
+
+    new, old = ObstacleMemory(**args), reference.ObstacleMemory(**args)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    for t, (beam, point) in enumerate([(181, (2.0, 0.03)), (179, (2.0, -0.03)), (180, (2.0, 0.0))]):
+        new.add_scan(scan(beam, point), pose, 0.02 * t)
+        old.add_scan(scan(beam, point), pose, 0.02 * t)
+        _same_state(new, old, f"scan {t}")
+    assert old._anchor_time[-1] == 0.0 and old._anchor[-1].tolist() == [2.0, 0.03]  # the first point's chain
