@@ -219,6 +219,7 @@ class ObstacleMemory:
         self._range = np.zeros(0)  # measured range
         self._anchor = np.zeros((0, 2))  # where (odometry frame) the point's chain was first seen
         self._anchor_time = np.zeros(0)  # and when
+        self._slot: tuple | None = None  # where add_scans / query_batch left these (see _Arena)
 
     # ------------------------------------------------------------------------------------------
     def add_motion(self, measured_increment: np.ndarray) -> None:
@@ -399,22 +400,23 @@ def _count_hits(hits: np.ndarray, beam_off: np.ndarray, counts: np.ndarray) -> N
 @_njit(
     numba.void(
         _F2, _F2, _F1, _F1, _B1, _I1, _I1,  # fresh returns, the scans, offsets
-        _F2, _F2, _F1, _F1, _F1, _F1, _F2, _F1, _I1,  # remembered points, offsets
+        _F2, _F2, _F1, _F1, _F1, _F1, _F2, _F1, _I1, _I1,  # remembered points, offsets
         _F1, _F1, _F2, _I1,  # times, drifts, rules, output offsets
         _W2, _W1, _W1, _W1, _W2, _W1, _WI1,  # the new memories, their lengths
     )
 )  # fmt: skip
 def _fuse_kernel(
     fresh, pts, theta_p, ranges, hits, beam_lo, f_off,
-    P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off,
+    P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off, s_start,
     times, drifts, rules, out_off,
     out_P, out_time, out_drift, out_range, out_anchor, out_anchor_time, n_out,
 ):  # fmt: skip
     """:func:`add_scans` for the worlds ``w`` of a batch. World ``w`` has the fresh returns
     ``f_off[w] .. f_off[w + 1] - 1`` (``fresh`` odometry frame, ``pts`` and bearings ``theta_p``
     body frame of its scan), the beams ``beam_lo[w] ..`` (``ranges``, ``hits``), the remembered
-    points ``o_off[w] ..`` (``P`` odometry frame, ``q`` and bearings ``theta_q`` in the scan's
-    body frame, with their times, drift bounds, ranges and chains), the scan's time and drift
+    points ``o_off[w] ..`` of ``q`` and bearings ``theta_q`` (the scan's body frame) and
+    ``s_start[w] ..`` of ``P`` (odometry frame) and their times, drift bounds, ranges and
+    chains, the scan's time and drift
     bound, and its memory's rules (row ``w`` of ``rules``, columns ``_BS ..``). Writes each
     world's new memory, the kept points in order and then the fresh ones, from ``out_off[w]``,
     and its length into ``n_out[w]`` (``-1``: the scan's points are not one per hit beam)."""
@@ -437,6 +439,7 @@ def _fuse_kernel(
     for w in range(W):
         f0, f1, o0, o1, b0 = f_off[w], f_off[w + 1], o_off[w], o_off[w + 1], beam_lo[w]
         nf, no = f1 - f0, o1 - o0
+        to_state = s_start[w] - o0  # q index + to_state: the point's index in the state arrays
         bs, rt, sd, a0 = rules[w, _BS], rules[w, _RT], rules[w, _SD], rules[w, _A0]
         n, nc = int(rules[w, _NB]), int(rules[w, _NC])
         inv = nc / (2.0 * math.pi)
@@ -460,7 +463,7 @@ def _fuse_kernel(
         if no:
             _bucket(theta_q, o0, o1, nc, o_start, o_order, cells)
             for s in range(no):
-                sx[s], sy[s] = P[o_order[s], 0], P[o_order[s], 1]
+                sx[s], sy[s] = P[o_order[s] + to_state, 0], P[o_order[s] + to_state, 1]
             for i in range(nf):
                 reach[i] = bs * hit_ranges[i] + rt
             _windows(theta_p[f0:f1], pts[f0:f1, 0], pts[f0:f1, 1], reach[:nf], w_lo[:nf], w_hi[:nf])
@@ -479,8 +482,10 @@ def _fuse_kernel(
                         d = math.sqrt(d2)
                         if d <= gap and (d < best or (d == best and o_order[s] < best_j)):
                             best, best_j = d, o_order[s]
-                if best_j != _NONE and _hypot_le(fx - o_anchor[best_j, 0], fy - o_anchor[best_j, 1], sd):
-                    inherit[i] = best_j
+                if best_j != _NONE:
+                    best_j += to_state
+                    if _hypot_le(fx - o_anchor[best_j, 0], fy - o_anchor[best_j, 1], sd):
+                        inherit[i] = best_j
         # Clearing (``_clear``): a point both of whose beams returned is forgotten when both
         # returned at least as far as it, less the tolerance, or, both hits, a fresh return lies
         # within half a beam gap (at its range) plus the tolerance of it. Its distance decides by
@@ -502,7 +507,7 @@ def _fuse_kernel(
             if not ((h0 or trust) and (h1 or trust)):
                 continue
             qx, qy = q[o0 + i, 0], q[o0 + i, 1]
-            tol = rt + (drift - o_drift[o0 + i])
+            tol = rt + (drift - o_drift[o0 + to_state + i])
             r0, r1 = ranges[b0 + k0], ranges[b0 + k1]
             # seen = r0 >= dist - tol and r1 >= dist - tol, with dist = hypot(qx, qy)
             v = math.sqrt(qx * qx + qy * qy) - tol
@@ -524,7 +529,7 @@ def _fuse_kernel(
             for k in range(n_near):
                 i = o0 + near[k]
                 qx, qy = q[i, 0], q[i, 1]
-                tol = rt + (drift - o_drift[i])
+                tol = rt + (drift - o_drift[i + to_state])
                 r = half_bs * math.sqrt(qx * qx + qy * qy) + tol
                 nx[k], ny[k], nt[k] = qx, qy, theta_q[i]
                 reach[k] = r + 1e-12 * (abs(r) + abs(tol)) + 1e-150  # (holds hypot's reach)
@@ -532,7 +537,7 @@ def _fuse_kernel(
             for k in range(n_near):
                 i = near[k]
                 qx, qy = q[o0 + i, 0], q[o0 + i, 1]
-                tol = rt + (drift - o_drift[o0 + i])
+                tol = rt + (drift - o_drift[o0 + to_state + i])
                 # reach = half_bs * hypot(qx, qy) + tol, told from sqrt's where clear of the edge
                 reach_ap = half_bs * math.sqrt(qx * qx + qy * qy) + tol
                 mr = 1e-12 * (abs(reach_ap) + abs(tol)) + 1e-150
@@ -558,7 +563,7 @@ def _fuse_kernel(
         o = out_off[w]
         for i in range(no):
             if keep[i]:
-                j = o0 + i
+                j = o0 + to_state + i
                 out_P[o, 0], out_P[o, 1] = P[j, 0], P[j, 1]
                 out_time[o], out_drift[o], out_range[o] = o_time[j], o_drift[j], o_range[j]
                 out_anchor[o, 0], out_anchor[o, 1], out_anchor_time[o] = (
@@ -583,25 +588,28 @@ def _fuse_kernel(
         n_out[w] = o - out_off[w]
 
 
-@_njit(numba.void(_F2, _F1, _F1, _F1, _F1, _I1, _F2, _F2, _W2, _W1, _W1, _W1, _WB1, _WI1))
-def _query_kernel(Mq, seen, drift, ranges, anchor_time, off, args, shift, q, out_range, inflation, age, keep, n_kept):
-    """:func:`query_batch` for the worlds ``w`` of a batch (points ``off[w] ..``, ``Mq`` their
-    odometry positions rotated into the query frame, row ``w`` of ``args`` the query and the
-    memory's rules, columns ``_NOW ..``, with the row of ``shift`` holding the query pose's
-    inverse translation): the kept points' body-frame positions, ranges, inflations and ages,
-    compacted per world from ``off[w]``; which points are kept; how many per world."""
+@_njit(numba.void(_F2, _F1, _F1, _F1, _F1, _I1, _I1, _F2, _F2, _W2, _W1, _W1, _W1, _WB1, _WI1))
+def _query_kernel(Mq, seen, drift, ranges, anchor_time, off, start, args, shift, q, out_range, inflation, age, keep,
+                  n_kept):  # fmt: skip
+    """:func:`query_batch` for the worlds ``w`` of a batch: points ``off[w] .. off[w + 1] - 1`` of
+    ``Mq`` (their odometry positions rotated into the query frame) and ``keep``, ``start[w] ..``
+    of the state arrays; row ``w`` of ``args`` the query and the memory's rules (columns
+    ``_NOW ..``), with the row of ``shift`` holding the query pose's inverse translation. Writes
+    the kept points' body-frame positions, ranges, inflations and ages, compacted per world from
+    ``off[w]``, which points are kept, and how many per world."""
     for w in range(len(off) - 1):
         now, t_end, d_now = args[w, _NOW], args[w, _TEND], args[w, _DRIFT]
         max_age, static_after, v = args[w, _AGE] + 1e-9, args[w, _STATIC] - 1e-9, args[w, _SPEED]
         max_inflation, radius = args[w, _INFL], args[w, _KEEP]
         f = int(args[w, _FRAME])
         tx, ty = shift[f, 2], shift[f, 3]
-        o = off[w]
+        o, to_state = off[w], start[w] - off[w]
         for i in range(off[w], off[w + 1]):
-            s = seen[i]
+            j = i + to_state
+            s = seen[j]
             a = now - s
             k = a <= max_age
-            moving = now - anchor_time[i] < static_after
+            moving = now - anchor_time[j] < static_after
             if v > 0.0:
                 k = k and (not moving or v * (t_end - s) <= max_inflation)
             qx, qy = Mq[i, 0] + tx, Mq[i, 1] + ty
@@ -609,11 +617,31 @@ def _query_kernel(Mq, seen, drift, ranges, anchor_time, off, args, shift, q, out
             keep[i] = k
             if k:
                 q[o, 0], q[o, 1] = qx, qy
-                out_range[o] = ranges[i]
-                inflation[o] = (d_now - drift[i]) + (v * (t_end - s) if moving else 0.0)
+                out_range[o] = ranges[j]
+                inflation[o] = (d_now - drift[j]) + (v * (t_end - s) if moving else 0.0)
                 age[o] = a
                 o += 1
         n_kept[w] = o - off[w]
+
+
+@_njit(numba.void(_B1, _I1, _I1, _F2, _F1, _F1, _F1, _F2, _F1, _W2, _W1, _W1, _W1, _W2, _W1))
+def _compact(keep, off, start, P, time, drift, ranges, anchor, anchor_time, P_o, time_o, drift_o, ranges_o, anchor_o,
+             anchor_time_o):  # fmt: skip
+    """The kept points (``keep[off[w] ..]``) of the state arrays (from ``start[w]``) written end to
+    end per world from ``off[w]`` (``_keep`` for every memory of a query batch)."""
+    for w in range(len(off) - 1):
+        o, to_state = off[w], start[w] - off[w]
+        for i in range(off[w], off[w + 1]):
+            if keep[i]:
+                j = i + to_state
+                P_o[o, 0], P_o[o, 1], time_o[o], drift_o[o] = P[j, 0], P[j, 1], time[j], drift[j]
+                ranges_o[o], anchor_o[o, 0], anchor_o[o, 1], anchor_time_o[o] = (
+                    ranges[j],
+                    anchor[j, 0],
+                    anchor[j, 1],
+                    anchor_time[j],
+                )
+                o += 1
 
 
 class _Frames:
@@ -675,6 +703,55 @@ def _concatenate(name: str, arrays: list[np.ndarray], n: int, cols: int = 0) -> 
     return np.concatenate(arrays, out=out) if n else out
 
 
+class _Arena:
+    """The state arrays of a batch of memories, end to end in six buffers: memory ``k`` of the
+    batch holds the views ``[start[k], start[k] + n[k])`` of them. The next batch over the same
+    memories reads the buffers where they are (:func:`_gather`) instead of gathering the arrays."""
+
+    def __init__(self, total: int):
+        self.buffers = (np.empty((total, 2)), np.empty(total), np.empty(total), np.empty(total),
+                        np.empty((total, 2)), np.empty(total))  # fmt: skip
+        self.views: list[tuple[np.ndarray, ...]] = []
+        self.start: list[int] = []
+
+    def hand_out(self, memories: Sequence[ObstacleMemory], start: list[int], lengths: list[int]) -> None:
+        """Give memory ``k`` the views ``[start[k], start[k] + lengths[k])`` as its state."""
+        for k, (m, a, n) in enumerate(zip(memories, start, lengths, strict=False)):
+            views = tuple(x[a : a + n] for x in self.buffers)
+            m._P, m._time, m._drift, m._range, m._anchor, m._anchor_time = views
+            m._slot = (self, k)
+            self.views.append(views)
+            self.start.append(a)
+
+
+def _gather(memories: Sequence[ObstacleMemory], off: list[int]) -> tuple[tuple[np.ndarray, ...], list[int]]:
+    """The memories' state arrays ``(P, time, drift, range, anchor, anchor_time)`` in buffers,
+    and where each memory's start: the arena they are all still views of, as handed out, or else
+    copies end to end (from ``off``)."""
+    slot = memories[0]._slot
+    if slot is not None:
+        arena, start = slot[0], []
+        for m in memories:
+            slot = m._slot
+            if slot is None or slot[0] is not arena:
+                break
+            v = arena.views[slot[1]]
+            if not (m._P is v[0] and m._time is v[1] and m._drift is v[2] and m._range is v[3] and m._anchor is v[4]
+                    and m._anchor_time is v[5]):  # fmt: skip
+                break
+            start.append(arena.start[slot[1]])
+        else:
+            return arena.buffers, start
+    n = off[-1]
+    state = (
+        _concatenate("P", [m._P for m in memories], n, 2), _concatenate("t", [m._time for m in memories], n),
+        _concatenate("d", [m._drift for m in memories], n), _concatenate("r", [m._range for m in memories], n),
+        _concatenate("A", [m._anchor for m in memories], n, 2),
+        _concatenate("at", [m._anchor_time for m in memories], n),
+    )  # fmt: skip
+    return state, off
+
+
 def add_scans(
     memories: Sequence[ObstacleMemory],
     scans: Sequence[LidarScan],
@@ -726,47 +803,29 @@ def add_scans(
                   mem.full_circle, mem.trust_no_returns, _cells_for(mem.beam_spacing))  # fmt: skip
     f_off_a, o_off_a = np.array(f_off, dtype=np.int64), np.array(o_off, dtype=np.int64)
     _add_translations(fresh, f_off_a, q, o_off_a, frames.shift)
-    n_old = o_off[-1]
-    P, o_anchor = (
-        _concatenate("P", [m._P for m in old], n_old, 2),
-        _concatenate("A", [m._anchor for m in old], n_old, 2),
-    )
-    o_time, o_drift = (
-        _concatenate("t", [m._time for m in old], n_old),
-        _concatenate("d", [m._drift for m in old], n_old),
-    )
-    o_range = _concatenate("r", [m._range for m in old], n_old)
-    o_anchor_time = _concatenate("at", [m._anchor_time for m in old], n_old)
-    theta_q = _scratch("theta_q", n_old)
+    state, o_start = _gather(old, o_off)
+    theta_q = _scratch("theta_q", o_off[-1])
     np.arctan2(q[:, 1], q[:, 0], out=theta_q)
     ranges = _scratch("ranges", beam_lo[-1])
     np.concatenate([scan.ranges for scan in scans], out=ranges, casting="same_kind")
     out_off = [a + b for a, b in zip(f_off, o_off, strict=True)]
     total = out_off[-1]
-    out = (
-        np.empty((total, 2)),
-        np.empty(total),
-        np.empty(total),
-        np.empty(total),
-        np.empty((total, 2)),
-        np.empty(total),
-    )
+    arena = _Arena(total)
     n_out = _scratch("n_out", W, np.int64)
     pts_all = _concatenate("pts", pts, f_off[-1], 2)
     theta_p = _scratch("theta_p", f_off[-1])
     np.arctan2(pts_all[:, 1], pts_all[:, 0], out=theta_p)
     _fuse_kernel(
         fresh, pts_all, theta_p, ranges, hits, np.array([b[5] for b in batch], dtype=np.int64),
-        f_off_a, P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off_a,
+        f_off_a, state[0], q, theta_q, *state[1:], o_off_a, np.array(o_start, dtype=np.int64),
         np.array([b[3] for b in batch]), np.array([b[4] for b in batch]), np.array(rules, dtype=float).reshape(W, 8),
-        np.array(out_off, dtype=np.int64), *out, n_out,
+        np.array(out_off, dtype=np.int64), *arena.buffers, n_out,
     )  # fmt: skip
     lengths = n_out.tolist()
     if min(lengths) < 0:
         raise ValueError("a scan's points must be its hit beams' returns, one each")
+    arena.hand_out(old, out_off, lengths)
     for k, mem in enumerate(old):
-        a, b = out_off[k], out_off[k] + lengths[k]
-        mem._P, mem._time, mem._drift, mem._range, mem._anchor, mem._anchor_time = (x[a:b] for x in out)
         mem.informed_time = batch[k][3]
 
 
@@ -801,18 +860,21 @@ def query_batch(
         if off[k + 1] > off[k]:
             np.matmul(m._P, frames.inv_t[f], out=Mq[off[k] : off[k + 1]])  # pose.inverse().transform, less the shift
         args += (now, t_end, m.drift, m.max_age, m.static_after, m.mover_speed, m.max_inflation, m.keep_radius, f)
-    args_a = np.array(args, dtype=float).reshape(W, 9)
+    state, start = _gather(memories, off)
+    off_a, start_a = np.array(off, dtype=np.int64), np.array(start, dtype=np.int64)
     q, ranges, inflation, age = np.empty((N, 2)), np.empty(N), np.empty(N), np.empty(N)
     keep, n_kept = _scratch("keep", N, np.bool_), _scratch("n_kept", W, np.int64)
     _query_kernel(
-        Mq, _concatenate("qt", [m._time for m in memories], N), _concatenate("qd", [m._drift for m in memories], N),
-        _concatenate("qr", [m._range for m in memories], N), _concatenate("qa", [m._anchor_time for m in memories], N),
-        np.array(off, dtype=np.int64), args_a, frames.shift, q, ranges, inflation, age, keep, n_kept,
+        Mq, state[1], state[2], state[3], state[5], off_a, start_a, np.array(args, dtype=float).reshape(W, 9),
+        frames.shift, q, ranges, inflation, age, keep, n_kept,
     )  # fmt: skip
+    kept = n_kept.tolist()
+    if kept != [b - a for a, b in zip(off, off[1:], strict=False)]:  # points forgotten: each memory's _keep
+        arena = _Arena(N)
+        _compact(keep, off_a, start_a, *state, *arena.buffers)
+        arena.hand_out(memories, off, kept)
     out = []
-    for m, a, b, n, t_e in zip(memories, off, off[1:], n_kept.tolist(), t_ends, strict=False):
-        if n != b - a:
-            m._keep(keep[a:b])
+    for m, a, n, t_e in zip(memories, off, kept, t_ends, strict=False):
         informed = m.informed_time is not None
         unseen = m.mover_speed * (t_e - m.informed_time) if informed else math.inf
         out.append(FusedPoints(q[a : a + n], ranges[a : a + n], inflation[a : a + n], unseen, informed, age[a : a + n]))
