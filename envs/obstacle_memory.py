@@ -338,17 +338,60 @@ def _cell(x: float, inv: float, nc: int) -> int:
 
 
 @_njit()
-def _span(lo: float, hi: float, inv: float, nc: int) -> tuple[int, int, int, int]:
-    """The bearing cells ``a0 .. a1`` and ``b0 .. b1`` (the second range empty, ``b1 < b0``,
-    unless the window passes +-pi) holding every bearing of the window ``lo .. hi`` (of
-    :func:`_windows`), circularly; every cell for a window over every bearing."""
+def _vcells(lo: float, hi: float, inv: float, nc: int) -> tuple[int, int]:
+    """The bearing cells ``first .. last`` that hold every bearing of the window ``lo .. hi`` (of
+    :func:`_windows`), circularly, as virtual cells: ``c < 0`` stands for cell ``c + nc`` and
+    ``c >= nc`` for ``c - nc`` (the part of the window past -pi or +pi); ``(0, nc - 1)`` for a
+    window over every bearing. Exact where the window passes +-pi too: its part there is mapped
+    back by ``-+ 2 pi`` before its cell is taken."""
     if lo == -math.inf:
-        return 0, nc - 1, 0, -1
-    if hi > math.pi:
-        return _cell(lo, inv, nc), nc - 1, 0, _cell(hi - 2.0 * math.pi, inv, nc)
-    if lo < -math.pi:
-        return 0, _cell(hi, inv, nc), _cell(lo + 2.0 * math.pi, inv, nc), nc - 1
-    return _cell(lo, inv, nc), _cell(hi, inv, nc), 0, -1
+        return 0, nc - 1
+    first = _cell(lo + 2.0 * math.pi, inv, nc) - nc if lo < -math.pi else _cell(lo, inv, nc)
+    last = _cell(hi - 2.0 * math.pi, inv, nc) + nc if hi > math.pi else _cell(hi, inv, nc)
+    return first, last
+
+
+@_njit()
+def _extend(order, start, nc: int, K: int, x, y, to: int, ex, ey, eidx) -> int:
+    """Lay the points bucketed by :func:`_bucket` (``order``, ``start``) out in cell order with
+    copies of the last ``K`` cells before and of the first ``K`` after (virtual cells ``-K ..
+    nc + K - 1``, each window's candidates one contiguous stretch): ``ex, ey`` their positions
+    (``x, y`` at index + ``to``), ``eidx`` their indices. Returns how many copies lead."""
+    n = start[nc]
+    lead = n - start[nc - K]
+    e = 0
+    for s in range(start[nc - K], n):
+        ex[e], ey[e], eidx[e] = x[order[s] + to], y[order[s] + to], order[s]
+        e += 1
+    for s in range(n):
+        ex[e], ey[e], eidx[e] = x[order[s] + to], y[order[s] + to], order[s]
+        e += 1
+    for s in range(start[K]):
+        ex[e], ey[e], eidx[e] = x[order[s] + to], y[order[s] + to], order[s]
+        e += 1
+    return lead
+
+
+@_njit()
+def _vpos(c: int, start, nc: int, lead: int) -> int:
+    """Where virtual cell ``c`` (``-K .. nc + K``) starts in :func:`_extend`'s layout."""
+    if c < 0:
+        return lead - (start[nc] - start[nc + c])
+    if c <= nc:
+        return lead + start[c]
+    return lead + start[nc] + start[c - nc]
+
+
+@_njit()
+def _reach_cells(w_lo, w_hi, n: int, inv: float, nc: int, first, last) -> int:
+    """:func:`_vcells` of the windows ``w_lo[:n], w_hi[:n]`` into ``first, last``; returns how many
+    cells the windows reach past +-pi (the copies :func:`_extend` needs)."""
+    K = 1
+    for i in range(n):
+        a, b = _vcells(w_lo[i], w_hi[i], inv, nc)
+        first[i], last[i] = a, b
+        K = max(K, -a, b - nc + 1)
+    return min(K, nc)
 
 
 @_njit()
@@ -429,7 +472,9 @@ def _fuse_kernel(
     f_start, o_start = np.empty(2 * max_nc + 1, np.int64), np.empty(2 * max_nc + 1, np.int64)
     f_order, o_order = np.empty(n_fresh, np.int64), np.empty(n_old, np.int64)
     cells = np.empty(max(n_fresh, n_old), np.int64)
-    sx, sy = np.empty(n_old), np.empty(n_old)  # the remembered points in cell order
+    n_ext = 3 * max(n_fresh, n_old)
+    ex, ey, eidx = np.empty(n_ext), np.empty(n_ext), np.empty(n_ext, np.int64)  # points in cell order, copies
+    c_first, c_last = np.empty(max(n_fresh, n_old), np.int64), np.empty(max(n_fresh, n_old), np.int64)
     hit_ranges, reach = np.empty(n_fresh), np.empty(max(n_fresh, n_old))
     w_lo, w_hi = np.empty(max(n_fresh, n_old)), np.empty(max(n_fresh, n_old))
     inherit = np.empty(n_fresh, np.int64)
@@ -462,26 +507,25 @@ def _fuse_kernel(
             inherit[i] = -1
         if no:
             _bucket(theta_q, o0, o1, nc, o_start, o_order, cells)
-            for s in range(no):
-                sx[s], sy[s] = P[o_order[s] + to_state, 0], P[o_order[s] + to_state, 1]
             for i in range(nf):
                 reach[i] = bs * hit_ranges[i] + rt
             _windows(theta_p[f0:f1], pts[f0:f1, 0], pts[f0:f1, 1], reach[:nf], w_lo[:nf], w_hi[:nf])
+            K = _reach_cells(w_lo, w_hi, nf, inv, nc, c_first, c_last)
+            lead = _extend(o_order, o_start, nc, K, P[:, 0], P[:, 1], to_state, ex, ey, eidx)
             for i in range(nf):
-                a_0, a_1, b_0, b_1 = _span(w_lo[i], w_hi[i], inv, nc)
+                p0, p1 = _vpos(c_first[i], o_start, nc, lead), _vpos(c_last[i] + 1, o_start, nc, lead)
                 fx, fy, gap = fresh[f0 + i, 0], fresh[f0 + i, 1], reach[i]
                 # sqrt(d2) > gap surely where d2 > gap2 (sqrt rounds correctly): most candidates.
                 gap2 = gap * gap * (1.0 + 1e-12) if gap > 1e-100 else math.inf
                 best, best_j = math.inf, _NONE
-                for lo, hi in ((a_0, a_1), (b_0, b_1)):
-                    for s in range(o_start[lo], o_start[hi + 1] if hi >= lo else o_start[lo]):
-                        dx, dy = fx - sx[s], fy - sy[s]
-                        d2 = dx * dx + dy * dy
-                        if d2 > gap2:
-                            continue
-                        d = math.sqrt(d2)
-                        if d <= gap and (d < best or (d == best and o_order[s] < best_j)):
-                            best, best_j = d, o_order[s]
+                for s in range(p0, p1):
+                    dx, dy = fx - ex[s], fy - ey[s]
+                    d2 = dx * dx + dy * dy
+                    if d2 > gap2:
+                        continue
+                    d = math.sqrt(d2)
+                    if d <= gap and (d < best or (d == best and eidx[s] < best_j)):
+                        best, best_j = d, eidx[s]
                 if best_j != _NONE:
                     best_j += to_state
                     if _hypot_le(fx - o_anchor[best_j, 0], fy - o_anchor[best_j, 1], sd):
@@ -534,6 +578,8 @@ def _fuse_kernel(
                 nx[k], ny[k], nt[k] = qx, qy, theta_q[i]
                 reach[k] = r + 1e-12 * (abs(r) + abs(tol)) + 1e-150  # (holds hypot's reach)
             _windows(nt[:n_near], nx[:n_near], ny[:n_near], reach[:n_near], w_lo[:n_near], w_hi[:n_near])
+            K = _reach_cells(w_lo, w_hi, n_near, inv, nc, c_first, c_last)
+            lead = _extend(f_order, f_start, nc, K, pts[:, 0], pts[:, 1], 0, ex, ey, eidx)
             for k in range(n_near):
                 i = near[k]
                 qx, qy = q[o0 + i, 0], q[o0 + i, 1]
@@ -542,23 +588,18 @@ def _fuse_kernel(
                 reach_ap = half_bs * math.sqrt(qx * qx + qy * qy) + tol
                 mr = 1e-12 * (abs(reach_ap) + abs(tol)) + 1e-150
                 exact = False
-                a_0, a_1, b_0, b_1 = _span(w_lo[k], w_hi[k], inv, nc)
-                for lo, hi in ((a_0, a_1), (b_0, b_1)):
-                    for s in range(f_start[lo], f_start[hi + 1] if hi >= lo else f_start[lo]):
-                        j = f_order[s]
-                        dx, dy = qx - pts[j, 0], qy - pts[j, 1]
-                        d = math.sqrt(dx * dx + dy * dy)
-                        if not d <= reach_ap + mr:
+                for s in range(_vpos(c_first[k], f_start, nc, lead), _vpos(c_last[k] + 1, f_start, nc, lead)):
+                    dx, dy = qx - ex[s], qy - ey[s]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    if not d <= reach_ap + mr:
+                        continue
+                    if d > reach_ap - mr:  # too close to tell: the exact reach
+                        if not exact:
+                            reach_ap, mr, exact = half_bs * math.hypot(qx, qy) + tol, 0.0, True
+                        if not d <= reach_ap:
                             continue
-                        if d > reach_ap - mr:  # too close to tell: the exact reach
-                            if not exact:
-                                reach_ap, mr, exact = half_bs * math.hypot(qx, qy) + tol, 0.0, True
-                            if not d <= reach_ap:
-                                continue
-                        keep[i] = False
-                        break
-                    if not keep[i]:
-                        break
+                    keep[i] = False
+                    break
         # The new memory: the kept points in order, then the fresh returns.
         o = out_off[w]
         for i in range(no):

@@ -78,8 +78,16 @@ def capture(num_envs: int, steps: int, seed: int) -> tuple[list[list[tuple]], li
 
 
 def _load(mem, state: dict) -> None:
-    for k, v in state.items():
-        setattr(mem, k, v.copy() if isinstance(v, np.ndarray) else v)
+    """Put ``mem`` in the recorded ``state``. Where its arrays already hold it (the replay went as
+    the recording), only the clocks are set, so that a memory keeps its arrays from one call to
+    the next as in the env (the new memory reads them in place then)."""
+    same = (
+        getattr(mem, k).shape == state[k].shape and getattr(mem, k).tobytes() == state[k].tobytes() for k in _STATE[:6]
+    )
+    if not all(same):
+        for k in _STATE[:6]:
+            setattr(mem, k, state[k].copy())
+    mem.drift, mem.informed_time = state["drift"], state["informed_time"]
 
 
 def _result(mems, out) -> list:
