@@ -757,12 +757,15 @@ class _Arena:
 
     def hand_out(self, memories: Sequence[ObstacleMemory], start: list[int], lengths: list[int]) -> None:
         """Give memory ``k`` the views ``[start[k], start[k] + lengths[k])`` as its state."""
-        for k, (m, a, n) in enumerate(zip(memories, start, lengths, strict=False)):
-            views = tuple(x[a : a + n] for x in self.buffers)
-            m._P, m._time, m._drift, m._range, m._anchor, m._anchor_time = views
-            m._slot = (self, k)
-            self.views.append(views)
-            self.start.append(a)
+        P, time, drift, ranges, anchor, anchor_time = self.buffers
+        views, starts = self.views, self.start
+        for m, a, n in zip(memories, start, lengths, strict=False):
+            b = a + n
+            v = P[a:b], time[a:b], drift[a:b], ranges[a:b], anchor[a:b], anchor_time[a:b]
+            m._P, m._time, m._drift, m._range, m._anchor, m._anchor_time = v
+            m._slot = (self, len(views))
+            views.append(v)
+            starts.append(a)
 
 
 def _gather(memories: Sequence[ObstacleMemory], off: list[int]) -> tuple[tuple[np.ndarray, ...], list[int]]:
@@ -791,6 +794,19 @@ def _gather(memories: Sequence[ObstacleMemory], off: list[int]) -> tuple[tuple[n
         _concatenate("at", [m._anchor_time for m in memories], n),
     )  # fmt: skip
     return state, off
+
+
+def _rules(mem: ObstacleMemory) -> tuple:
+    """Row of :func:`_fuse_kernel`'s rules for ``mem`` (columns ``_BS ..``), kept while its beam
+    angles (the same array) and rules stay as they were."""
+    key = (mem.beam_spacing, mem.range_tolerance, mem.static_drift, mem.full_circle, mem.trust_no_returns)
+    cached = mem.__dict__.get("_rules_row")
+    if cached is not None and cached[0] is mem.beam_angles and cached[1] == key:
+        return cached[2]
+    bs, rt, sd, full, trust = key
+    row = (bs, rt, sd, float(mem.beam_angles[0]), len(mem.beam_angles), full, trust, _cells_for(bs))
+    mem._rules_row = (mem.beam_angles, key, row)
+    return row
 
 
 def add_scans(
@@ -837,11 +853,10 @@ def add_scans(
         np.matmul(pts[k], frames.rot_t[k], out=fresh[f_off[k] : f_off[k + 1]])  # pose.transform, less the shift
         if o_off[k + 1] > o_off[k]:
             np.matmul(mem._P, frames.inv_t[k], out=q[o_off[k] : o_off[k + 1]])  # pose.inverse().transform, less it
-        n = len(mem.beam_angles)
-        if len(scan.ranges) != n or len(scan.hit) != n:
-            raise ValueError(f"a scan of {len(scan.ranges)} ranges and {len(scan.hit)} hits for {n} beams")
-        rules += (mem.beam_spacing, mem.range_tolerance, mem.static_drift, mem.beam_angles[0], n,
-                  mem.full_circle, mem.trust_no_returns, _cells_for(mem.beam_spacing))  # fmt: skip
+        row = _rules(mem)
+        if len(scan.ranges) != row[_NB] or len(scan.hit) != row[_NB]:
+            raise ValueError(f"a scan of {len(scan.ranges)} ranges and {len(scan.hit)} hits for {row[_NB]} beams")
+        rules += row
     f_off_a, o_off_a = np.array(f_off, dtype=np.int64), np.array(o_off, dtype=np.int64)
     _add_translations(fresh, f_off_a, q, o_off_a, frames.shift)
     state, o_start = _gather(old, o_off)
@@ -918,5 +933,9 @@ def query_batch(
     for m, a, n, t_e in zip(memories, off, kept, t_ends, strict=False):
         informed = m.informed_time is not None
         unseen = m.mover_speed * (t_e - m.informed_time) if informed else math.inf
-        out.append(FusedPoints(q[a : a + n], ranges[a : a + n], inflation[a : a + n], unseen, informed, age[a : a + n]))
+        b = a + n
+        fused = object.__new__(FusedPoints)  # FusedPoints(...) less the frozen dataclass's setattr per field
+        fused.__dict__.update(points=q[a:b], ranges=ranges[a:b], inflation=inflation[a:b], unseen=unseen,
+                              informed=informed, ages=age[a:b])  # fmt: skip
+        out.append(fused)
     return out
