@@ -263,16 +263,21 @@ class ObstacleMemory:
 
 
 # ----------------------------------------------------------------------------------------------
-# Compiled kernels. They compute every number the numpy statement of these rules (the code at
-# commit c76117c, ``tests/envs/obstacle_memory_reference.py``) computes, by the same IEEE
-# operations in the same order, so the results are equal to the bit: no fused multiply-adds
+# Compiled kernels (:func:`add_scans`, :func:`query_batch`: every world of a batch in one call,
+# each by its own memory's rules). They compute every number the numpy statement of these rules
+# (the code at commit c76117c, ``tests/envs/obstacle_memory_reference.py``) computes, by the same
+# IEEE operations in the same order, so the results are equal to the bit: no fused multiply-adds
 # (numba contracts nothing without ``fastmath``), ``math.hypot`` is the C library's ``hypot``, as
 # numpy's is. Two things stay with numpy because their rounding is numpy's own: the frame changes
-# (matrix products, whose rounding depends on the BLAS kernel) and the bearings (``np.arctan2``
-# runs numpy's SIMD arctangent, which differs from the C library's in the last bit); the kernels
-# get their results. The neighbour searches take candidates from bearing cells covering the
-# angular windows of :func:`_pairs_within_angle` (every pair within the distance is among them,
-# and which candidates beyond are looked at changes nothing: each is tested on its distance).
+# (matrix products, whose rounding depends on the BLAS kernel: one ``np.matmul`` per memory, as
+# before) and the bearings (``np.arctan2`` runs numpy's SIMD arctangent, which differs from the C
+# library's in the last bit); the kernels get their results. A distance that only decides a
+# comparison is taken with ``sqrt`` and left to ``hypot`` where the two could decide apart.
+# The neighbour searches take candidates from bearing cells covering the angular windows of
+# :func:`_pairs_within_angle` (kept as their numpy statement), widened: every pair within the
+# distance is among them, and which candidates beyond are looked at changes nothing, as each is
+# tested on its distance. A batch's memories get their arrays as views of one buffer per field
+# (:class:`_Arena`), which the next batch over them reads in place.
 # ----------------------------------------------------------------------------------------------
 def _array(dtype, ndim: int, readonly: bool) -> numba.types.Array:
     return numba.types.Array(dtype, ndim, "C", readonly=readonly)
@@ -797,8 +802,8 @@ def _gather(memories: Sequence[ObstacleMemory], off: list[int]) -> tuple[tuple[n
 
 
 def _rules(mem: ObstacleMemory) -> tuple:
-    """Row of :func:`_fuse_kernel`'s rules for ``mem`` (columns ``_BS ..``), kept while its beam
-    angles (the same array) and rules stay as they were."""
+    """Row of :func:`_fuse_kernel`'s rules for ``mem`` (columns ``_BS ..``), kept while its rules
+    and its ``beam_angles`` array (the same object: a change in place to it goes unnoticed) stay."""
     key = (mem.beam_spacing, mem.range_tolerance, mem.static_drift, mem.full_circle, mem.trust_no_returns)
     cached = mem.__dict__.get("_rules_row")
     if cached is not None and cached[0] is mem.beam_angles and cached[1] == key:

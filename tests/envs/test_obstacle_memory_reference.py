@@ -116,7 +116,7 @@ def _memories(case: dict, world: _World) -> tuple[ObstacleMemory, reference.Obst
 def _run(seed: int, cases: list[str], *, steps: int, batched: bool) -> dict:
     """Step one world per entry of ``cases`` (memories of different rules side by side), fusing and
     querying them one at a time or in batches; returns counts of what was exercised."""
-    rng = np.random.default_rng(seed)
+    rng, other = np.random.default_rng(seed), np.random.default_rng(seed + 1000)
     worlds, mems = [], []
     for name in cases:
         case = CASES[name]
@@ -142,6 +142,10 @@ def _run(seed: int, cases: list[str], *, steps: int, batched: bool) -> dict:
                 if rng.random() < 0.5:
                     mems[i][0].forget_points()
                     mems[i][1].forget_points()
+        if other.random() < 0.1:  # a memory's arrays replaced by equal copies (no longer the batch's views)
+            i = int(other.integers(len(worlds)))
+            name = _STATE[int(other.integers(len(_STATE)))]
+            setattr(mems[i][0], name, getattr(mems[i][0], name).copy())
         before = [len(m[1]) for m in mems]
         if batched:
             order = rng.permutation(len(group))
