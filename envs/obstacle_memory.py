@@ -447,27 +447,29 @@ def _count_hits(hits: np.ndarray, beam_off: np.ndarray, counts: np.ndarray) -> N
 
 @_njit(
     numba.void(
-        _F2, _F2, _F1, _F1, _B1, _I1, _I1,  # fresh returns, the scans, offsets
+        _F2, _F2, _F1, _F1, _B1, _I1, _I1, _I1, _I1,  # fresh returns, the scans, offsets
         _F2, _F2, _F1, _F1, _F1, _F1, _F2, _F1, _I1, _I1,  # remembered points, offsets
         _F1, _F1, _F2, _I1,  # times, drifts, rules, output offsets
         _W2, _W1, _W1, _W1, _W2, _W1, _WI1,  # the new memories, their lengths
     )
 )  # fmt: skip
 def _fuse_kernel(
-    fresh, pts, theta_p, ranges, hits, beam_lo, f_off,
+    fresh, pts, theta_p, ranges, hits, range_lo, hit_lo, beam_n, f_off,
     P, q, theta_q, o_time, o_drift, o_range, o_anchor, o_anchor_time, o_off, s_start,
     times, drifts, rules, out_off,
     out_P, out_time, out_drift, out_range, out_anchor, out_anchor_time, n_out,
 ):  # fmt: skip
     """:func:`add_scans` for the worlds ``w`` of a batch. World ``w`` has the fresh returns
     ``f_off[w] .. f_off[w + 1] - 1`` (``fresh`` odometry frame, ``pts`` and bearings ``theta_p``
-    body frame of its scan), the beams ``beam_lo[w] ..`` (``ranges``, ``hits``), the remembered
+    body frame of its scan), its scan's ``beam_n[w]`` beams (``ranges`` from ``range_lo[w]``,
+    ``hits`` from ``hit_lo[w]``), the remembered
     points ``o_off[w] ..`` of ``q`` and bearings ``theta_q`` (the scan's body frame) and
     ``s_start[w] ..`` of ``P`` (odometry frame) and their times, drift bounds, ranges and
     chains, the scan's time and drift
     bound, and its memory's rules (row ``w`` of ``rules``, columns ``_BS ..``). Writes each
     world's new memory, the kept points in order and then the fresh ones, from ``out_off[w]``,
-    and its length into ``n_out[w]`` (``-1``: the scan's points are not one per hit beam)."""
+    and its length into ``n_out[w]`` (``-1``: the scan's points are not one per hit beam; ``-2``:
+    its memory has more beams than the scan, and a remembered point's beams are past the scan's)."""
     W = len(f_off) - 1
     max_nc, n_fresh, n_old = 1, 1, 1
     for w in range(W):
@@ -487,7 +489,8 @@ def _fuse_kernel(
     k_low, near = np.empty(n_old, np.int64), np.empty(n_old, np.int64)
     nx, ny, nt = np.empty(n_old), np.empty(n_old), np.empty(n_old)
     for w in range(W):
-        f0, f1, o0, o1, b0 = f_off[w], f_off[w + 1], o_off[w], o_off[w + 1], beam_lo[w]
+        f0, f1, o0, o1 = f_off[w], f_off[w + 1], o_off[w], o_off[w + 1]
+        r0_, h0_, nb = range_lo[w], hit_lo[w], beam_n[w]
         nf, no = f1 - f0, o1 - o0
         to_state = s_start[w] - o0  # q index + to_state: the point's index in the state arrays
         bs, rt, sd, a0 = rules[w, _BS], rules[w, _RT], rules[w, _SD], rules[w, _A0]
@@ -497,10 +500,10 @@ def _fuse_kernel(
         t, drift = times[w], drifts[w]
         # The ranges of the hit beams, in beam order (``scan.hit_ranges``).
         m = 0
-        for k in range(b0, b0 + n):
-            if hits[k]:
+        for k in range(nb):
+            if hits[h0_ + k]:
                 if m < nf:
-                    hit_ranges[m] = ranges[k]
+                    hit_ranges[m] = ranges[r0_ + k]
                 m += 1
         if m != nf:
             n_out[w] = -1
@@ -541,6 +544,15 @@ def _fuse_kernel(
         # ``sqrt`` where that is far enough from the edge, else by ``hypot`` as numpy's.
         for i in range(no):  # (SIMD)
             k_low[i] = int(math.floor((theta_q[o0 + i] - a0) / bs))
+        if nb < n and no:  # the beams every remembered point looks up (numpy's indexing would fail)
+            past = False
+            for i in range(no):
+                k0 = k_low[i] % n if full else min(max(k_low[i], 0), n - 1)
+                k1 = (k_low[i] + 1) % n if full else min(max(k_low[i] + 1, 0), n - 1)
+                past |= k0 >= nb or k1 >= nb
+            if past:
+                n_out[w] = -2
+                continue
         n_near = 0
         half_bs = 0.5 * bs
         for i in range(no):
@@ -552,12 +564,12 @@ def _fuse_kernel(
                     k0, k1 = k0 % n, k1 % n
             elif not (k0 >= 0 and k1 <= n - 1):
                 continue
-            h0, h1 = hits[b0 + k0], hits[b0 + k1]
+            h0, h1 = hits[h0_ + k0], hits[h0_ + k1]
             if not ((h0 or trust) and (h1 or trust)):
                 continue
             qx, qy = q[o0 + i, 0], q[o0 + i, 1]
             tol = rt + (drift - o_drift[o0 + to_state + i])
-            r0, r1 = ranges[b0 + k0], ranges[b0 + k1]
+            r0, r1 = ranges[r0_ + k0], ranges[r0_ + k1]
             # seen = r0 >= dist - tol and r1 >= dist - tol, with dist = hypot(qx, qy)
             v = math.sqrt(qx * qx + qy * qy) - tol
             mv = 1e-12 * (abs(v) + 2.0 * abs(tol)) + 1e-150
@@ -858,17 +870,17 @@ def add_scans(
         np.matmul(pts[k], frames.rot_t[k], out=fresh[f_off[k] : f_off[k + 1]])  # pose.transform, less the shift
         if o_off[k + 1] > o_off[k]:
             np.matmul(mem._P, frames.inv_t[k], out=q[o_off[k] : o_off[k + 1]])  # pose.inverse().transform, less it
-        row = _rules(mem)
-        if len(scan.ranges) != row[_NB] or len(scan.hit) != row[_NB]:
-            raise ValueError(f"a scan of {len(scan.ranges)} ranges and {len(scan.hit)} hits for {row[_NB]} beams")
-        rules += row
+        if len(scan.ranges) != len(scan.hit):
+            raise IndexError(f"a scan of {len(scan.ranges)} ranges and {len(scan.hit)} hits")
+        rules += _rules(mem)
     f_off_a, o_off_a = np.array(f_off, dtype=np.int64), np.array(o_off, dtype=np.int64)
     _add_translations(fresh, f_off_a, q, o_off_a, frames.shift)
     state, o_start = _gather(old, o_off)
     theta_q = _scratch("theta_q", o_off[-1])
     np.arctan2(q[:, 1], q[:, 0], out=theta_q)
-    ranges = _scratch("ranges", beam_lo[-1])
-    np.concatenate([scan.ranges for scan in scans], out=ranges, casting="same_kind")
+    range_lo = _offsets([len(b[1].ranges) for b in batch])
+    ranges = _scratch("ranges", range_lo[-1])
+    np.concatenate([b[1].ranges for b in batch], out=ranges, casting="same_kind")
     out_off = [a + b for a, b in zip(f_off, o_off, strict=True)]
     total = out_off[-1]
     arena = _Arena(total)
@@ -877,12 +889,15 @@ def add_scans(
     theta_p = _scratch("theta_p", f_off[-1])
     np.arctan2(pts_all[:, 1], pts_all[:, 0], out=theta_p)
     _fuse_kernel(
-        fresh, pts_all, theta_p, ranges, hits, np.array([b[5] for b in batch], dtype=np.int64),
+        fresh, pts_all, theta_p, ranges, hits, np.array(range_lo[:-1], dtype=np.int64),
+        np.array([b[5] for b in batch], dtype=np.int64), np.array([len(b[1].hit) for b in batch], dtype=np.int64),
         f_off_a, state[0], q, theta_q, *state[1:], o_off_a, np.array(o_start, dtype=np.int64),
         np.array([b[3] for b in batch]), np.array([b[4] for b in batch]), np.array(rules, dtype=float).reshape(W, 8),
         np.array(out_off, dtype=np.int64), *arena.buffers, n_out,
     )  # fmt: skip
     lengths = n_out.tolist()
+    if min(lengths) == -2:
+        raise IndexError("a remembered point lies in a beam past the scan's last")
     if min(lengths) < 0:
         raise ValueError("a scan's points must be its hit beams' returns, one each")
     arena.hand_out(old, out_off, lengths)

@@ -368,3 +368,28 @@ def test_a_tie_for_the_nearest_goes_to_the_lowest_index():
         old.add_scan(scan(beam, point), pose, 0.02 * t)
         _same_state(new, old, f"scan {t}")
     assert old._anchor_time[-1] == 0.0 and old._anchor[-1].tolist() == [2.0, 0.03]  # the first point's chain
+
+
+def test_scans_of_other_beam_counts_than_the_memory():
+    """A scan of fewer beams than the memory's fuses into an empty memory as the reference fuses
+    it (no beam is looked up); with points remembered whose beams the scan lacks, both raise
+    IndexError; a scan of more beams is read in its first ones."""
+    angles, spacing, _ = _beams(360, 2 * math.pi)
+    args = dict(beam_angles=angles, beam_spacing=spacing, max_range=4.0, full_circle=True)
+    short = LidarScan(np.array([2.0]), np.array([True]), np.array([0.0]), np.array([[2.0, 0.5]]))
+    new, old = ObstacleMemory(**args), reference.ObstacleMemory(**args)
+    for mem, module in ((new, obstacle_memory), (old, reference)):
+        module.add_scans([mem], [short], [Pose2D(0.0, 0.0, 0.0)], [0.0], [None])
+    _same_state(new, old, "short scan, empty memory")
+    for mem, module in ((new, obstacle_memory), (old, reference)):
+        with pytest.raises(IndexError):
+            module.add_scans([mem], [short], [Pose2D(0.0, 0.0, 0.0)], [0.02], [None])
+    rng = np.random.default_rng(9)
+    r = rng.uniform(0.5, 3.5, 400)
+    b = rng.uniform(-3, 3, 400)
+    long = LidarScan(r, np.ones(400, dtype=bool), np.zeros(400), np.stack([r * np.cos(b), r * np.sin(b)], axis=1))
+    new, old = ObstacleMemory(**args), reference.ObstacleMemory(**args)
+    for t in range(3):
+        new.add_scan(long, Pose2D(0.01 * t, 0.0, 0.0), 0.02 * t)
+        old.add_scan(long, Pose2D(0.01 * t, 0.0, 0.0), 0.02 * t)
+        _same_state(new, old, f"long scan {t}")
