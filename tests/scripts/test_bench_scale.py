@@ -16,7 +16,9 @@ def test_bench_scale_reports_every_section(tmp_path):
     )
     for heading in ("vector env, N = 2", "behind the safety filter", "Table I", "solve_batch", "SE(3) solve"):
         assert heading in report
-    # every filtered command of both envs was certified by the independent check
+    assert "N=2, analytic, 2 processes" in report  # the vector env over two processes (default --workers 2)
+    # every filtered command of the three envs (single, vector, vector over two processes) was
+    # certified by the independent check
     filtered = report.split("behind the safety filter")[1].split("##")[0]
-    assert re.findall(r"\| (\d+) \|\n", filtered) == ["0", "0"]
+    assert re.findall(r"\| (\d+) \|\n", filtered) == ["0", "0", "0"]
     assert (tmp_path / "bench_scale.md").read_text() == report
