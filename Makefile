@@ -22,7 +22,7 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -m slow
 
-# Every report README.md and BENCHMARKS.md cite, into docs/results/ (about 2 hours on 2 cores; see
+# Every report README.md and BENCHMARKS.md cite, into docs/results/ (about 4 hours on 2 cores; see
 # docs/results/README.md for each part's command and wall time, PARTS=forest,a1 for some of them).
 reproduce: $(STAMP)
 	$(PY) scripts/reproduce_all.py $(if $(PARTS),--only $(PARTS),)

@@ -1,6 +1,6 @@
 """Regenerate every report that README.md and BENCHMARKS.md cite, into ``docs/results/``.
 
-    python scripts/reproduce_all.py                       # everything (make reproduce), about 2 hours on 2 cores
+    python scripts/reproduce_all.py                       # everything (make reproduce), about 4 hours on 2 cores
     python scripts/reproduce_all.py --only forest,a1      # some parts
     python scripts/reproduce_all.py --list                # the parts, their commands and typical wall times
 
@@ -153,7 +153,7 @@ PARTS: tuple[Part, ...] = (
         "speed at scale in one run: the vector env bare and filtered, the planar solve, solve_batch, the SE(3) solve",
         ("scripts/bench_scale.py", "--num-envs", "32", "--blocks", "5", "--scenarios", "200", "--out", "{out}"),
         ("bench_scale.md",),
-        8,
+        3,
     ),
     Part(
         "filter",
@@ -244,7 +244,7 @@ PARTS: tuple[Part, ...] = (
             "--out", "{out}/rl", "--no-progress",
         ),  # fmt: skip
         ("rl/ppo_forest/report.md",),
-        20,
+        13,
     ),
 )
 BY_NAME = {part.name: part for part in PARTS}
