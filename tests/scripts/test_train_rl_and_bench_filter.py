@@ -46,6 +46,17 @@ def test_train_rl_on_the_batched_vector_env(tmp_path):
     assert row["arm"] == "filtered" and row["timesteps"] >= 128 and row["train_episodes"] >= 2
     assert row["train_collisions"] == 0 and row["train_uncertified"] == 0 and row["eval_uncertified"] == 0
     assert "2 envs (vector)" in (tmp_path / "v" / "report.md").read_text()
+    # The same with the worlds stepped in two processes (--workers 2).
+    (row,) = train_rl.main([*argv[:-3], "--name", "w", "--workers", "2", "--no-progress"])
+    assert row["timesteps"] >= 128 and row["train_collisions"] == 0 and row["train_uncertified"] == 0
+    assert "2 envs (vector, 2 processes)" in (tmp_path / "w" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("extra", [["--workers", "2"], ["--vec-env", "vector", "--num-envs", "2", "--workers", "3"]])
+def test_train_rl_refuses_workers_it_cannot_use(tmp_path, capsys, extra):
+    with pytest.raises(SystemExit):
+        train_rl.main([*extra, "--out", str(tmp_path)])
+    assert "--workers needs --vec-env vector" in capsys.readouterr().err
 
 
 def test_train_rl_rejects_unknown_hyperparameters(tmp_path, capsys):
