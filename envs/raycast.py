@@ -294,6 +294,7 @@ class AnalyticLidar(BeamPattern):
         super().__init__(n_beams=n_beams, fov=fov, max_range=max_range, height=height, noise_std=noise_std)
         self._static_disks = np.zeros((0, 3))
         self._boxes = np.zeros((0, 5))
+        self._box_cs = np.zeros((0, 2))
         self._mover_disks = np.zeros((0, 3))
         self._prefetched: tuple[Pose2D, np.ndarray, np.ndarray] | None = None
 
@@ -312,6 +313,8 @@ class AnalyticLidar(BeamPattern):
             C[:, 2] = capsule_section_radius(C[:, 2], h, TRUNK_HEIGHT)
             self._static_disks = C[C[:, 2] > 0.0]
             self._boxes = world.boxes.copy() if 0.0 <= h <= OBSTACLE_HEIGHT else np.zeros((0, 5))
+        # the yaws' cosines and sines :func:`cast_batch` hands its kernel (the boxes do not move)
+        self._box_cs = np.column_stack([np.cos(self._boxes[:, 4]), np.sin(self._boxes[:, 4])])
         self._mover_disks = np.zeros((0, 3))
 
     def set_movers(self, positions: np.ndarray, radius: float, height: float) -> None:
@@ -368,7 +371,7 @@ def cast_batch(lidars: Sequence[AnalyticLidar], poses: Sequence[Pose2D]) -> tupl
     np.cumsum([len(b) for b in boxes], out=box_start[1:])
     all_disks = np.concatenate(disks) if disk_start[-1] else np.zeros((0, 3))
     all_boxes = np.concatenate(boxes) if box_start[-1] else np.zeros((0, 5))
-    box_cs = np.column_stack([np.cos(all_boxes[:, 4]), np.sin(all_boxes[:, 4])])
+    box_cs = np.concatenate([li._box_cs for li in lidars]) if box_start[-1] else np.zeros((0, 2))
     T = np.empty((len(lidars), first.n_beams))
     full = math.isclose(first.fov, 2 * math.pi)
     yaw = np.array([po.yaw for po in poses])

@@ -319,8 +319,8 @@ class PlanarNavVectorEnv(VectorEnv):
         num_envs: ``N >= 1``.
         max_episode_steps: truncation (``None``: never), as ``gym.make``'s ``TimeLimit``.
         workers: processes that step the worlds (``1 <= workers <= N``): this one steps the first
-            ``ceil(N / workers)`` worlds and each of ``workers - 1`` spawned worker processes a
-            share of the rest, all at the same time, each share batched as above. The results
+            ``ceil(N / workers)`` worlds and each of ``workers - 1`` worker processes a share of
+            the rest, all at the same time, each share batched as above. The results
             equal ``workers=1``'s bit for bit (each world's episode depends on its own seed
             only); use one worker per core. With ``workers > 1``, :attr:`envs` holds this
             process's worlds only; :meth:`get_attr` and :meth:`call` reach all of them.
