@@ -26,7 +26,9 @@ from .certificates import SupportEvaluator
 from .certify import sampling_resolution, sweep_margin
 from .geometry import Ellipse, Polygon, Polytope, Pose2D, Shape
 from .kinematics import SCREW_W_VALUES, screw_rotation, screw_translation_matrix
-from .qp2d import RO1, RO2, RO3, W1, W2, W3, _njit, _qp2_one, _qp2_solve, pinv2, solve_qp2_batch
+from .qp2d import RO1, RO2, RO3, W1, W2, W3, _njit, _qp2_one, _qp2_solve, drop_stale_caches, pinv2, solve_qp2_batch
+
+drop_stale_caches(__file__, "qp2d.py")  # its kernels compile qp2d.py's in (numba caches per file)
 
 #: the branch steps of each row block (read-only int64 table)
 I2 = numba.types.Array(numba.int64, 2, "C", readonly=True)

@@ -80,7 +80,7 @@ from .kinematics import SCREW_W_VALUES, screw_pose, screw_to_twist
 from .kinematics3d import screw_pose3, screw_to_twist3
 from .moment_relaxation import MomentProgram, MomentSolution, lowest_order
 from .program import ACCEPTED_STATUSES
-from .qp2d import RO1, RO2, RO3, W1, W2, _njit, solve_qp2
+from .qp2d import RO1, RO2, RO3, W1, W2, _njit, drop_stale_caches, solve_qp2
 
 logger = logging.getLogger(__name__)
 
@@ -440,11 +440,8 @@ class SafeTwistController:
                 check_dimensions(self.robot, region)  # raises: a 3D region
             out = np.empty(_N_OUT)
             args = (reference.x, reference.y, reference.yaw, False, 0.0, out)
-            try:
-                _solve_one_kernel(fast[0], fast[1], fast[2], A, b, *args)
-            except Exception:
-                if not self._retry_fast(_solve_one_kernel, A, b, *args):
-                    return self._solve_from(reference, region, certify(self.robot, region), t0, fast=False)
+            if not self._retry_fast(_solve_one_kernel, A, b, *args, first=True):
+                return self._solve_from(reference, region, certify(self.robot, region), t0, fast=False)
             return self._fast_solution(out.tolist(), out[_O_TWIST : _O_TWIST + 3], out[_O_V : _O_V + 2], t0)
         return self._solve_from(reference, region, certify(self.robot, region), t0)
 
@@ -1037,14 +1034,14 @@ class SafeTwistController:
 # and the cost. The numpy path above (_solve_from with fast=False, _batch_core) computes the same
 # formulas; the tests hold the two together to rounding.
 #
-# numba's on-disk cache of these kernels is keyed on this file only: after editing a kernel they
-# call in branches.py, certify.py or qp2d.py, delete the cached *.nbi / *.nbc files of
-# __pycache__ so that these are recompiled too.
+# numba's on-disk cache of these kernels is keyed on this file only: the cache files older than
+# the kernels they call in branches.py, certify.py and qp2d.py are dropped before compiling.
 # ----------------------------------------------------------------------------------------------
+drop_stale_caches(__file__, "branches.py", "certify.py", "qp2d.py")
 #: Slots of one scenario's output row (_fast_scenario).
 _O_TWIST, _O_W, _O_V, _O_COST, _O_MARGIN, _O_STATUS = 0, 3, 4, 6, 7, 8
-_O_POSE, _O_BRANCH, _O_START, _O_START_FACE, _O_CHECK, _O_CHECK_FACE, _O_REJECTED = 9, 12, 15, 16, 17, 18, 19
-_N_OUT = 20
+_O_POSE, _O_BRANCH, _O_START, _O_CHECK, _O_REJECTED = 9, 12, 15, 16, 17
+_N_OUT = 18
 #: _O_STATUS codes, indices into _FAST_STATUSES
 _FAST_STATUSES = ("optimal", "stopped", "unsafe_start")
 _FAST_STATUS_ARRAY = np.array(_FAST_STATUSES)
@@ -1110,22 +1107,18 @@ def _fast_scenario(
     theta, omega_max, substeps = F[0], F[1], int(F[2])
     nf = _n_faces(A, b)
     c_r, s_r = np.cos(yaw), np.sin(yaw)
-    if given:
-        sm, sf = start_margin, -1
-    else:
-        sm, sf = _face_slacks_min(C, A, b, nf, 1.0, 0.0, 0.0, 0.0)
-    # the zero twist (the stop), replaced below by a certified moving command
+    sm = start_margin if given else _face_slacks_min(C, A, b, nf, 1.0, 0.0, 0.0, 0.0)[0]
+    # the zero twist (the stop, whose cost is that of the start pose), replaced below by a
+    # certified moving command
     for i in range(_N_OUT):
         out[i] = 0.0
-    out[_O_COST] = _pose_cost_at(T, 0.0, 0.0, 0.0, x, y, c_r, s_r)
     out[_O_MARGIN] = sm
     out[_O_START] = sm
-    out[_O_START_FACE] = sf
     out[_O_CHECK] = np.nan
-    out[_O_CHECK_FACE] = -1
     for k in range(3):
         out[_O_BRANCH + k] = np.nan
     if not (sm >= 0.0):  # the robot is not inside now
+        out[_O_COST] = _pose_cost_at(T, 0.0, 0.0, 0.0, x, y, c_r, s_r)
         out[_O_STATUS] = 2
         return
     out[_O_STATUS] = 1
@@ -1137,13 +1130,14 @@ def _fast_scenario(
         if J[k] < J[best]:
             best = k
     if not np.isfinite(J[best]):  # no branch is feasible: stop
+        out[_O_COST] = _pose_cost_at(T, 0.0, 0.0, 0.0, x, y, c_r, s_r)
         return
     w = 0.0 if best == 0 else (1.0 if best == 1 else -1.0)  # SCREW_W_VALUES
     v0, v1 = v[best, 0], v[best, 1]
-    cm, cf = _twist_margin(C, A, b, nf, v0, v1, w, theta, substeps)
+    cm = _twist_margin(C, A, b, nf, v0, v1, w, theta, substeps)[0]
     out[_O_CHECK] = cm
-    out[_O_CHECK_FACE] = cf
     if not (cm >= 0.0):  # the command failed the independent check: stop
+        out[_O_COST] = _pose_cost_at(T, 0.0, 0.0, 0.0, x, y, c_r, s_r)
         out[_O_REJECTED] = 1.0
         return
     o = int(T[_T_MEND]) + 4 * best

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 from functools import lru_cache
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -306,6 +307,28 @@ def _array(ndim: int, readonly: bool) -> numba.types.Array:
 #: them, so one compiled signature takes both, e.g. a Polytope's frozen ``A``), outputs writable.
 RO1, RO2, RO3 = (_array(d, True) for d in (1, 2, 3))
 W1, W2, W3 = (_array(d, False) for d in (1, 2, 3))
+
+
+def drop_stale_caches(module_file: str, *depends_on: str) -> int:
+    """Delete numba's cached machine code of the kernels of ``module_file`` (beside it, in
+    ``__pycache__``) that is older than any of the files ``depends_on`` (names in the same
+    directory) whose kernels it compiles in. numba keys each cache on the kernel's own file
+    only, so without this an edit to a called kernel in another file would leave the caller's
+    cached code, the old arithmetic, in use. Returns how many files were deleted; a cache
+    elsewhere (numba's user directory, for a read-only install) is left alone."""
+    here = Path(module_file).resolve()
+    deleted = 0
+    try:
+        newest = max(here.with_name(name).stat().st_mtime for name in depends_on)
+        for cached in (here.parent / "__pycache__").glob(f"{here.stem}.*.nb[ic]"):
+            if cached.stat().st_mtime < newest:
+                cached.unlink()
+                deleted += 1
+    except OSError:  # unreadable or concurrently removed: numba recompiles what it cannot load
+        pass
+    if deleted:
+        logger.info("dropped %d stale numba cache files of %s", deleted, here.name)
+    return deleted
 
 
 def _njit(signature=None):

@@ -176,3 +176,28 @@ def test_non_contiguous_regions_take_the_same_result():
         assert not A2.flags.c_contiguous
         odd = Polytope._trusted(A2, b2)
         assert_same(ctrl.solve(ref, odd), ctrl.solve(ref, region))
+
+
+def test_stale_numba_caches_of_a_caller_are_dropped(tmp_path):
+    """numba keys a kernel's disk cache on its own file: the caches of a file whose kernels
+    compile in another's are dropped when that other file is newer, and kept otherwise."""
+    import os
+
+    from sos_safety.qp2d import drop_stale_caches
+
+    (tmp_path / "caller.py").write_text("")
+    (tmp_path / "callee.py").write_text("")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    names = ("caller.kernel-10.py311.nbi", "caller.kernel-10.py311.1.nbc", "other.k-1.py311.nbi")
+    files = [cache / name for name in names]
+    for f in files:
+        f.write_text("")
+        os.utime(f, (1000.0, 1000.0))
+    os.utime(tmp_path / "callee.py", (500.0, 500.0))
+    assert drop_stale_caches(str(tmp_path / "caller.py"), "callee.py") == 0  # the callee is older
+    assert all(f.exists() for f in files)
+    os.utime(tmp_path / "callee.py", (2000.0, 2000.0))  # the callee was edited after they were cached
+    assert drop_stale_caches(str(tmp_path / "caller.py"), "callee.py") == 2
+    assert not files[0].exists() and not files[1].exists() and files[2].exists()  # another file's: kept
+    assert drop_stale_caches(str(tmp_path / "caller.py"), "missing.py") == 0  # unreadable: nothing done
