@@ -552,7 +552,10 @@ def calibrate(seed: int = 20240611) -> np.ndarray | None:
     plain &= np.array_equal(lib[0], np.hypot(x, y)) and np.array_equal(lib[2], x * x + y * y)
     plain &= np.array_equal(lib[1], np.array([np.float64(v) ** 2 for v in x]))
     if not plain or any(m is None for m in modes):
-        logger.info("free region kernels off: numpy's roundings %s (plain IEEE: %s)", modes.tolist(), plain)
+        logger.warning(
+            "free region kernels off (the numpy code runs, same results, slower): numpy's roundings %s "
+            "(plain IEEE: %s)", modes.tolist(), plain,
+        )  # fmt: skip
         return None
     out = modes.astype(np.int64)
     out.setflags(write=False)

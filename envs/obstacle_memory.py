@@ -69,69 +69,10 @@ from sos_safety.qp2d import _njit
 
 from .lidar import LidarScan
 
-#: Slack (m, rad) on the angular windows of :func:`_pairs_within_angle` and of the kernels: far
+#: Slack (m, rad) on the kernels' angular windows: far
 #: above the rounding of the frame changes and ``arctan2`` (~1e-14), so no pair within the
 #: distance is ever missed.
 _WINDOW_SLACK = 1e-9
-
-
-def _half_angle(reach: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Half-width of the bearings a point at distance ``reach`` from a point at ``dist`` from the
-    origin can have (``asin(reach / dist)``, widened by the slack); ``pi`` (every bearing) where
-    the disk of radius ``reach`` holds the origin."""
-    g = reach + _WINDOW_SLACK
-    every = g >= dist
-    with np.errstate(divide="ignore", invalid="ignore"):
-        half = np.arcsin(np.where(every, 0.0, g / np.where(every, 1.0, dist))) + _WINDOW_SLACK
-    return np.where(every, np.pi, half)
-
-
-def _pairs_within_angle(
-    theta_a: np.ndarray,
-    half_a: np.ndarray,
-    theta_b: np.ndarray,
-    world_a: np.ndarray | None = None,
-    world_b: np.ndarray | None = None,
-    n_worlds: int = 1,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``(ia, ib)``, grouped by ``ia`` in increasing order: every ``b`` of the same
-    world (``world_a``, ``world_b``: the world of each point, ``0 .. n_worlds - 1``; one world
-    without them) whose bearing ``theta_b`` (in ``[-pi, pi]``) lies within ``half_a[ia]`` of
-    ``theta_a[ia]``, circularly; a half-width of ``pi / 2`` or more takes every ``b`` of the world.
-
-    Lidar points are angularly ordered, so this replaces a KD-tree: every point within ``g`` of a
-    point at distance ``s > g`` from the origin lies within ``asin(g / s)`` of its bearing, and the
-    candidate pairs are a superset of the pairs within ``g`` (the caller tests the distances)."""
-    nb = len(theta_b)
-    if nb == 0 or len(theta_a) == 0:
-        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-    if world_a is None or world_b is None:
-        world_a, world_b = np.zeros(len(theta_a), dtype=int), np.zeros(nb, dtype=int)
-    # Each world's bearings on their own stretch of the line, 8 pi apart, with copies one turn down
-    # of those a window may reach past -pi and one turn up of those it may reach past +pi: no two
-    # worlds' stretches meet. The shift rounds by ~1e-13 rad, far below the windows' slack.
-    every = half_a >= 0.5 * np.pi  # a window this wide could meet a point twice: take the world once
-    reach = float(half_a[~every].max()) + _WINDOW_SLACK if not every.all() else 0.0
-    shift = 8.0 * np.pi
-    tb = theta_b + shift * world_b
-    up = np.flatnonzero(theta_b >= np.pi - reach)  # copied one turn down
-    down = np.flatnonzero(theta_b <= reach - np.pi)  # copied one turn up
-    src = np.concatenate([up, np.arange(nb), down])
-    ext = np.concatenate([tb[up] - 2.0 * np.pi, tb, tb[down] + 2.0 * np.pi])
-    order = np.argsort(ext, kind="stable")
-    s = ext[order]
-    ta = theta_a + shift * world_a
-    # A window over every bearing takes its world's points straight from a by-world listing
-    # (appended after the sorted line), so ties at +-pi never matter.
-    per_world = np.bincount(world_b, minlength=n_worlds)
-    start = len(s) + np.cumsum(per_world) - per_world
-    lookup = np.concatenate([src[order], np.argsort(world_b, kind="stable")])
-    lo = np.where(every, start[world_a], np.searchsorted(s, ta - half_a, side="left"))
-    hi = np.where(every, start[world_a] + per_world[world_a], np.searchsorted(s, ta + half_a, side="right"))
-    count = hi - lo
-    ia = np.repeat(np.arange(len(theta_a)), count)
-    pos = lo[ia] + np.arange(len(ia)) - np.repeat(np.cumsum(count) - count, count)
-    return ia, lookup[pos]
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,15 +183,6 @@ class ObstacleMemory:
         slack = self.mover_speed * (scan_time - self._time) + (self.drift - self._drift)
         return bool(np.any(np.hypot(q[:, 0], q[:, 1]) + slack < self.max_range))
 
-    def _keep(self, keep: np.ndarray) -> None:
-        self._P, self._time, self._drift, self._range = (
-            self._P[keep],
-            self._time[keep],
-            self._drift[keep],
-            self._range[keep],
-        )
-        self._anchor, self._anchor_time = self._anchor[keep], self._anchor_time[keep]
-
     # ------------------------------------------------------------------------------------------
     def query(self, odom_pose: Pose2D, now: float, t_end: float) -> FusedPoints:
         """The fused points in the body frame of ``odom_pose`` at time ``now``, each with the
@@ -273,8 +205,9 @@ class ObstacleMemory:
 # before) and the bearings (``np.arctan2`` runs numpy's SIMD arctangent, which differs from the C
 # library's in the last bit); the kernels get their results. A distance that only decides a
 # comparison is taken with ``sqrt`` and left to ``hypot`` where the two could decide apart.
-# The neighbour searches take candidates from bearing cells covering the angular windows of
-# :func:`_pairs_within_angle` (kept as their numpy statement), widened: every pair within the
+# The neighbour searches take candidates from bearing cells covering the angular windows of the
+# earlier numpy search (``asin(reach / dist)`` about each bearing, the ``_half_angle`` of
+# tests/envs/obstacle_memory_reference.py), widened: every pair within the
 # distance is among them, and which candidates beyond are looked at changes nothing, as each is
 # tested on its distance. A batch's memories get their arrays as views of one buffer per field
 # (:class:`_Arena`), which the next batch over them reads in place.
@@ -319,7 +252,7 @@ _ASIN3 = 0.5708
 def _windows(theta: np.ndarray, x: np.ndarray, y: np.ndarray, reach: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """For points at bearings ``theta`` and positions ``(x, y)`` (scan frame), the bearings
     ``lo .. hi`` (circularly, possibly past +-pi) holding every point within ``reach`` of each:
-    :func:`_half_angle`'s windows, widened (``asin`` bounded by its cubic), ``lo = -inf`` for a
+    the windows ``asin(reach / dist)`` about each bearing, widened (``asin`` bounded by its cubic), ``lo = -inf`` for a
     window over every bearing. No branches: the loop runs in SIMD."""
     for i in range(len(theta)):
         g = reach[i] + _WINDOW_SLACK
@@ -779,6 +712,8 @@ class _Arena:
         for m, a, n in zip(memories, start, lengths, strict=False):
             b = a + n
             v = P[a:b], time[a:b], drift[a:b], ranges[a:b], anchor[a:b], anchor_time[a:b]
+            for view in v:  # read-only: the next batch reads the buffers in place, never a stale copy
+                view.flags.writeable = False
             m._P, m._time, m._drift, m._range, m._anchor, m._anchor_time = v
             m._slot = (self, len(views))
             views.append(v)
@@ -844,7 +779,7 @@ def add_scans(
         return
     beam_lo = _offsets([len(scan.hit) for scan in scans])
     hits = _scratch("hits", beam_lo[-1], np.bool_)
-    np.concatenate([scan.hit for scan in scans], out=hits, casting="unsafe")
+    np.concatenate([scan.hit for scan in scans], out=hits)
     n_hits = _scratch("n_hits", len(scans), np.int64)
     _count_hits(hits, np.array(beam_lo, dtype=np.int64), n_hits)
     batch = []

@@ -16,13 +16,18 @@ import pytest
 from scipy.spatial import cKDTree
 
 from envs.lidar import LidarScan
-from envs.obstacle_memory import FusedPoints, ObstacleMemory, _half_angle, _pairs_within_angle, add_scans, query_batch
+from envs.obstacle_memory import FusedPoints, ObstacleMemory, add_scans, query_batch
 from envs.raycast import cast_rays
 from sos_safety import Pose2D, se2_exp
+
+from .obstacle_memory_reference import ObstacleMemory as ReferenceMemory
+from .obstacle_memory_reference import _half_angle, _pairs_within_angle
 
 
 class KDTreeMemory(ObstacleMemory):
     """The memory with the KD-tree neighbour queries (the code before the angular windows)."""
+
+    _keep = ReferenceMemory._keep  # the compaction of the code it was written against
 
     def add_scan(self, scan, odom_pose, scan_time, drift=None):
         drift = self.drift if drift is None else float(drift)
