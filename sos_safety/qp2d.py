@@ -478,6 +478,70 @@ def _circle_stationary_one(
 
 
 @_njit()
+def _consider(
+    cx: float,
+    cy: float,
+    r: float,
+    r2_inside: float,
+    disk_lim: float,
+    H00: float,
+    H01: float,
+    H10: float,
+    H11: float,
+    g0: float,
+    g1: float,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    hk: np.ndarray,
+    n: int,
+    feas_tol: float,
+    best: float,
+    bx: float,
+    by: float,
+) -> tuple[float, float, float]:
+    """One candidate of :func:`_qp2_one`: pulled onto the disk (dropped beyond ``disk_lim``),
+    evaluated, and taken as the new ``(best, bx, by)`` where its value is below ``best`` and it
+    is feasible. A point with ``|c|^2 <= r2_inside = r^2 (1 - 1e-12)`` lies inside the disk by
+    far more than ``np.hypot``'s rounding, so its norm is not computed: the same result."""
+    if not (cx * cx + cy * cy <= r2_inside):  # near the circle, beyond it, or NaN: the exact test
+        norm = np.hypot(cx, cy)
+        if not (norm <= disk_lim):
+            return best, bx, by
+        if norm > r:  # a rounding error outside the disk: pulled onto it
+            s = r / norm
+            cx, cy = cx * s, cy * s
+    f = (cx * H00 + cy * H10 + 2.0 * g0) * cx + (cx * H01 + cy * H11 + 2.0 * g1) * cy
+    if not (f < best):  # cannot win: its feasibility does not matter
+        return best, bx, by
+    for i in range(n):
+        if not (gx[i] * cx + gy[i] * cy <= hk[i] + feas_tol):
+            return best, bx, by
+    return f, cx, cy
+
+
+@_njit()
+def _circle_lower_bound(
+    H00: float, H01: float, H10: float, H11: float, g0: float, g1: float, r: float, x0x: float, x0y: float
+) -> float:
+    """A lower bound of ``f`` on the circle ``|v| = r``, less a safety of ``1e-9`` of ``f``'s
+    scale there (far above the rounding of any candidate's value): ``lambda_min r^2 - 2 |g| r``,
+    and where ``H`` is well conditioned and the unconstrained minimizer ``x0`` lies inside the
+    disk, ``f(x0) + lambda_min (r - |x0|)^2`` (``f(v) = f(x0) + (v - x0)^T H (v - x0)``)."""
+    s = 0.5 * (H01 + H10)
+    half = 0.5 * (H00 + H11)
+    rad = np.hypot(0.5 * (H00 - H11), s)
+    lam_min, lam_max = half - rad, half + rad
+    g_norm = np.hypot(g0, g1)
+    bound = lam_min * r * r - 2.0 * g_norm * r
+    d = r - np.hypot(x0x, x0y)
+    if lam_min > 0.0 and lam_min >= 1e-6 * lam_max and d > 0.0:
+        f0 = (x0x * H00 + x0y * H10 + 2.0 * g0) * x0x + (x0x * H01 + x0y * H11 + 2.0 * g1) * x0y
+        bound = max(bound, f0 + lam_min * d * d)
+    scale = (abs(H00) + abs(H11) + 2.0 * abs(s)) * r * r + 2.0 * g_norm * r
+    return bound - 1e-9 * scale
+
+
+@_njit()
 def _qp2_one(
     H00: float,
     H01: float,
@@ -504,12 +568,15 @@ def _qp2_one(
 ) -> tuple[float, float, float]:
     """One problem of :func:`solve_qp2_batch` (``H``, ``g``, the first ``m`` rows of ``G (., 2)``
     and ``h``): candidates in the order of :func:`candidates`, each pulled onto the disk, checked
-    and evaluated as it is made; the first of least value wins (``np.argmin``'s tie-breaking).
+    and evaluated as it is made (:func:`_consider`); the first of least value wins
+    (``np.argmin``'s tie-breaking). The circle's candidates come last and are skipped where
+    none can beat the best so far (:func:`_circle_lower_bound`): the same result.
     Returns ``(value, v_x, v_y)``, ``(inf, nan, nan)`` where infeasible. ``gx``, ``gy``, ``hk``,
     ``nk`` (at least ``m``), ``unit``, ``coef``, ``roots`` (complex, 4, 5, 4) and ``radius`` (4)
     are scratch. Called by :func:`_qp2_solve` and by the branch solve of
     :mod:`sos_safety.branches`."""
     disk_lim = r * (1.0 + 1e-9)
+    r2_inside = r * r * (1.0 - 1e-12)
     # the rows some point of the disk can violate (the others: see _redundant_rows)
     n = 0
     for i in range(m):
@@ -521,25 +588,24 @@ def _qp2_one(
     best = np.inf
     bx = np.nan
     by = np.nan
-    n_cand = 1 + 3 * n + n * (n - 1) // 2 + 8
-    # Candidate index j walks the order of candidates(); the point of j is made below.
-    for j in range(n_cand):
-        if j == 0:
-            if has_x0:
-                cx, cy = x0x, x0y
-            else:  # -pinv(H) g as pinv2
-                det = H00 * H11 - H01 * H01
-                tr = H00 + H11
-                if det > 1e-12 * tr * tr:
-                    p00, p01, p11 = H11 / det, -H01 / det, H00 / det
-                elif tr > 1e-300:
-                    t2 = tr * tr
-                    p00, p01, p11 = H00 / t2, H01 / t2, H11 / t2
-                else:
-                    p00, p01, p11 = 0.0, 0.0, 0.0
-                cx, cy = -(p00 * g0 + p01 * g1), -(p01 * g0 + p11 * g1)
-        elif j < 1 + 3 * n:
-            grp, i = (j - 1) // n, (j - 1) % n
+    # 1. the unconstrained minimizer
+    if not has_x0:  # -pinv(H) g as pinv2
+        det = H00 * H11 - H01 * H01
+        tr = H00 + H11
+        if det > 1e-12 * tr * tr:
+            p00, p01, p11 = H11 / det, -H01 / det, H00 / det
+        elif tr > 1e-300:
+            t2 = tr * tr
+            p00, p01, p11 = H00 / t2, H01 / t2, H11 / t2
+        else:
+            p00, p01, p11 = 0.0, 0.0, 0.0
+        x0x, x0y = -(p00 * g0 + p01 * g1), -(p01 * g0 + p11 * g1)
+    best, bx, by = _consider(
+        x0x, x0y, r, r2_inside, disk_lim, H00, H01, H10, H11, g0, g1, gx, gy, hk, n, feas_tol, best, bx, by
+    )
+    # 2. the minimizer on each line, then its two intersections with the circle
+    for grp in range(3):
+        for i in range(n):
             a, c = gx[i], gy[i]
             n2 = nk[i]
             k = hk[i] / n2
@@ -554,46 +620,68 @@ def _qp2_one(
                 t = np.sqrt(r * r - hk[i] * k)
                 if grp == 2:
                     t = -t
-            cx, cy = v0x + t * dx, v0y + t * dy
-        elif j < 1 + 3 * n + n * (n - 1) // 2:
-            # pair index in np.triu_indices order: (0,1), (0,2), ..., (1,2), ...
-            q = j - 1 - 3 * n
-            i = 0
-            while q >= n - 1 - i:
-                q -= n - 1 - i
-                i += 1
-            jj = i + 1 + q
+            best, bx, by = _consider(
+                v0x + t * dx,
+                v0y + t * dy,
+                r,
+                r2_inside,
+                disk_lim,
+                H00,
+                H01,
+                H10,
+                H11,
+                g0,
+                g1,
+                gx,
+                gy,
+                hk,
+                n,
+                feas_tol,
+                best,
+                bx,
+                by,
+            )
+    # 3. the line-line intersections, in np.triu_indices order: (0,1), (0,2), ..., (1,2), ...
+    for i in range(n):
+        for jj in range(i + 1, n):
             det = gx[i] * gy[jj] - gy[i] * gx[jj]
             if abs(det) <= _DET_TOL * np.sqrt(nk[i] * nk[jj]):
                 continue
-            cx = (hk[i] * gy[jj] - hk[jj] * gy[i]) / det
-            cy = (gx[i] * hk[jj] - gx[jj] * hk[i]) / det
+            best, bx, by = _consider(
+                (hk[i] * gy[jj] - hk[jj] * gy[i]) / det,
+                (gx[i] * hk[jj] - gx[jj] * hk[i]) / det,
+                r,
+                r2_inside,
+                disk_lim,
+                H00,
+                H01,
+                H10,
+                H11,
+                g0,
+                g1,
+                gx,
+                gy,
+                hk,
+                n,
+                feas_tol,
+                best,
+                bx,
+                by,
+            )
+    # 4. the circle's stationary points and its four fixed points
+    if best < _circle_lower_bound(H00, H01, H10, H11, g0, g1, r, x0x, x0y):
+        return best, bx, by
+    _circle_stationary_one(H00, H01, H11, g0, g1, r, unit, coef, roots, radius)
+    for q in range(8):
+        if q < 4:
+            if unit[q].real != unit[q].real:
+                continue
+            cx, cy = r * unit[q].real, r * unit[q].imag
         else:
-            q = j - (n_cand - 8)
-            if q == 0:
-                _circle_stationary_one(H00, H01, H11, g0, g1, r, unit, coef, roots, radius)
-            if q < 4:
-                if unit[q].real != unit[q].real:
-                    continue
-                cx, cy = r * unit[q].real, r * unit[q].imag
-            else:
-                cx, cy = r * _FIXED_POINTS[q - 4, 0], r * _FIXED_POINTS[q - 4, 1]
-        norm = np.hypot(cx, cy)
-        if not (norm <= disk_lim):
-            continue
-        if norm > r:  # a rounding error outside the disk: pulled onto it
-            s = r / norm
-            cx, cy = cx * s, cy * s
-        f = (cx * H00 + cy * H10 + 2.0 * g0) * cx + (cx * H01 + cy * H11 + 2.0 * g1) * cy
-        if not (f < best):  # cannot win: its feasibility does not matter
-            continue
-        ok = True
-        for i in range(n):
-            if not (gx[i] * cx + gy[i] * cy <= hk[i] + feas_tol):
-                ok = False
-                break
-        if ok:
-            best, bx, by = f, cx, cy
+            cx, cy = r * _FIXED_POINTS[q - 4, 0], r * _FIXED_POINTS[q - 4, 1]
+        best, bx, by = _consider(
+            cx, cy, r, r2_inside, disk_lim, H00, H01, H10, H11, g0, g1, gx, gy, hk, n, feas_tol, best, bx, by
+        )
     return best, bx, by
 
 
