@@ -113,6 +113,25 @@ def run(n: int, seed: int, block: int = 5) -> tuple[list[dict], str]:
         bar.close()
         d, m, nv = (stats(1e3 * np.array(t)) for t in (t_def, t_mom, t_naive))
         gap = np.array(gap_naive)
+        # Where in its block each default solve ran: the first one follows an SDP solve.
+        position = np.arange(len(t_def)) % block
+        first = float(np.median(np.array(t_def)[position == 0])) * 1e3
+        rest = float(np.median(np.array(t_def)[position > 0])) * 1e3 if block > 1 else float("nan")
+        # The control loop's view: the same scenarios solved back to back, nothing in between.
+        t_loop = []
+        for k in range(LOOP_PASSES + 1):  # the first pass, after the SDP blocks, warms the caches
+            for case in cases:
+                t0 = time.perf_counter()
+                default.solve(case.reference, case.region)
+                if k:
+                    t_loop.append(time.perf_counter() - t0)
+        loop = stats(1e3 * np.array(t_loop))
+        # each scenario's fastest pass: the solver's own tail, without the machine's jitter
+        fastest = 1e3 * np.array(t_loop).reshape(LOOP_PASSES, len(cases)).min(axis=0)
+        loop["own_tail"] = float(np.percentile(fastest, 99) / np.median(fastest))
+        # A trivial call (a 2x2 product) timed first after an SDP solve and warm: the cost of
+        # evicted caches that the first solve of each block pays, whatever code it runs.
+        probe_cold, probe_warm = _cache_probe(robot, config, cases)
         rows.append(
             {
                 "shape": name,
@@ -123,9 +142,35 @@ def run(n: int, seed: int, block: int = 5) -> tuple[list[dict], str]:
                 "moment_agree": float(np.mean(agree_mom)),
                 "naive_tight": float(np.mean(tight)),
                 "naive_gap_max": float(gap.max()),
+                "first_in_block": first,
+                "rest_of_block": rest,
+                "loop": loop,
+                "probe_cold_us": 1e6 * probe_cold,
+                "probe_warm_us": 1e6 * probe_warm,
             }
         )
     return rows, machine()
+
+
+#: timed back-to-back passes over the scenarios (after one untimed) for the control loop's view
+LOOP_PASSES = 5
+
+
+def _cache_probe(robot, config, cases, blocks: int = 12, block: int = 5) -> tuple[float, float]:
+    """Median time of a 2x2 matrix product right after a block of naive SDP solves, and warm."""
+    M = np.eye(2)
+    cold, warm = [], []
+    for start in range(0, min(len(cases), blocks * block), block):
+        for case in cases[start : start + block]:
+            naive_solve(robot, config, case)
+        t0 = time.perf_counter()
+        M @ M
+        cold.append(time.perf_counter() - t0)
+        for _ in range(5):
+            t0 = time.perf_counter()
+            M @ M
+            warm.append(time.perf_counter() - t0)
+    return float(np.median(cold)), float(np.median(warm))
 
 
 #: Acceptance goals of the default path: median speed-up over the naive baseline per shape, and
@@ -232,6 +277,7 @@ def markdown(rows: list[dict], machine_line: str, n: int, block: int = 5) -> str
         "| speed-up (median) | goal | paper min / max / avg |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    tail_rows = []
     for r in rows:
         d, nv = r["default"], r["naive"]
         paper = PAPER_TABLE_I.get(r["shape"])
@@ -239,12 +285,38 @@ def markdown(rows: list[dict], machine_line: str, n: int, block: int = 5) -> str
         goal = SPEEDUP_GOAL.get(r["shape"], SPEEDUP_GOAL_DEFAULT)
         tail = d["p99"] / d["median"]
         met = "met" if r["speedup"] >= goal and tail <= TAIL_GOAL else "NOT met"
+        loop = r["loop"]
+        loop_tail = loop["p99"] / loop["median"]
+        tail_rows.append(
+            f"| {r['shape']} | {tail:.2f} | {r['first_in_block'] * 1e3:.1f} | {r['rest_of_block'] * 1e3:.1f} "
+            f"| {r['probe_cold_us']:.1f} / {r['probe_warm_us']:.2f} | {loop['median'] * 1e3:.1f} "
+            f"| {loop['p99'] * 1e3:.1f} | {loop['max'] * 1e3:.1f} | {loop_tail:.2f} "
+            f"| {'met' if loop_tail <= TAIL_GOAL else 'NOT met'} | {loop['own_tail']:.2f} |"
+        )
         out.append(
             f"| {r['shape']} | {d['min']:.3f} | {d['max']:.3f} | {d['avg']:.3f} | {d['median']:.3f} "
             f"| {d['p99']:.3f} | {tail:.2f} | {nv['min']:.2f} | {nv['max']:.2f} | {nv['avg']:.2f} | "
             f"{nv['median']:.2f} | {nv['p99']:.2f} | {r['speedup']:.1f}x | >= {goal:.0f}x, p99/median <= "
             f"{TAIL_GOAL:.0f}: {met} | {paper_s} |"
         )
+    out += [
+        "",
+        "## The tail: the first solve after an SDP, and the control loop's view",
+        "",
+        f"In the alternating blocks the first default solve of each block (1 in {block} of the samples) runs "
+        "right after the naive SDP solves, on caches they evicted; a 2x2 numpy product timed the same way "
+        "shows what that costs any code. `back to back`: the same scenarios solved one after the other "
+        f"({LOOP_PASSES} passes after an untimed one, nothing in between), as in a control loop that runs "
+        "the solver alone; its tail "
+        "is the hardest scenarios' own cost (every face in reach of the step in all three branches) "
+        "plus the machine's jitter; the last column, over each scenario's fastest pass, is the former alone.",
+        "",
+        "| robot | alternating p99 / median | first of block median us | rest of block median us "
+        "| 2x2 product after SDP / warm us | back to back median us | p99 us | max us | p99 / median "
+        f"| back to back p99 / median <= {TAIL_GOAL:.0f} | p99 / median of each scenario's fastest pass |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *tail_rows,
+    ]
     out += [
         "",
         "## The moment path (compiled once per face count) and exactness",
