@@ -520,24 +520,28 @@ def _consider(
 
 
 @_njit()
-def _circle_lower_bound(
-    H00: float, H01: float, H10: float, H11: float, g0: float, g1: float, r: float, x0x: float, x0y: float
-) -> float:
+def _circle_lower_bound(H00: float, H01: float, H10: float, H11: float, g0: float, g1: float, r: float) -> float:
     """A lower bound of ``f`` on the circle ``|v| = r``, less a safety of ``1e-9`` of ``f``'s
     scale there (far above the rounding of any candidate's value): ``lambda_min r^2 - 2 |g| r``,
-    and where ``H`` is well conditioned and the unconstrained minimizer ``x0`` lies inside the
-    disk, ``f(x0) + lambda_min (r - |x0|)^2`` (``f(v) = f(x0) + (v - x0)^T H (v - x0)``)."""
+    and where ``H`` is well conditioned (``lambda_min >= 1e-6 lambda_max``) and the minimizer
+    ``x0`` of ``f`` lies inside the disk, ``f(x0) + lambda_min (r - |x0|)^2`` (``f(v) = f(x0) +
+    (v - x0)^T H (v - x0)``). ``x0`` and the eigenvalues are those of the symmetric part of
+    ``H``, the quadratic form ``f`` evaluates, computed here in closed form."""
     s = 0.5 * (H01 + H10)
     half = 0.5 * (H00 + H11)
     rad = np.hypot(0.5 * (H00 - H11), s)
     lam_min, lam_max = half - rad, half + rad
     g_norm = np.hypot(g0, g1)
     bound = lam_min * r * r - 2.0 * g_norm * r
-    d = r - np.hypot(x0x, x0y)
-    if lam_min > 0.0 and lam_min >= 1e-6 * lam_max and d > 0.0:
-        f0 = (x0x * H00 + x0y * H10 + 2.0 * g0) * x0x + (x0x * H01 + x0y * H11 + 2.0 * g1) * x0y
-        bound = max(bound, f0 + lam_min * d * d)
-    scale = (abs(H00) + abs(H11) + 2.0 * abs(s)) * r * r + 2.0 * g_norm * r
+    if lam_min > 0.0 and lam_min >= 1e-6 * lam_max:
+        det = H00 * H11 - s * s
+        x0x = -(H11 * g0 - s * g1) / det
+        x0y = -(H00 * g1 - s * g0) / det
+        d = r - np.hypot(x0x, x0y)
+        if d > 0.0:
+            f0 = (x0x * H00 + x0y * H10 + 2.0 * g0) * x0x + (x0x * H01 + x0y * H11 + 2.0 * g1) * x0y
+            bound = max(bound, f0 + lam_min * d * d)
+    scale = (abs(H00) + abs(H11) + abs(H01) + abs(H10)) * r * r + 2.0 * g_norm * r
     return bound - 1e-9 * scale
 
 
@@ -620,26 +624,9 @@ def _qp2_one(
                 t = np.sqrt(r * r - hk[i] * k)
                 if grp == 2:
                     t = -t
+            cx, cy = v0x + t * dx, v0y + t * dy
             best, bx, by = _consider(
-                v0x + t * dx,
-                v0y + t * dy,
-                r,
-                r2_inside,
-                disk_lim,
-                H00,
-                H01,
-                H10,
-                H11,
-                g0,
-                g1,
-                gx,
-                gy,
-                hk,
-                n,
-                feas_tol,
-                best,
-                bx,
-                by,
+                cx, cy, r, r2_inside, disk_lim, H00, H01, H10, H11, g0, g1, gx, gy, hk, n, feas_tol, best, bx, by
             )
     # 3. the line-line intersections, in np.triu_indices order: (0,1), (0,2), ..., (1,2), ...
     for i in range(n):
@@ -647,29 +634,13 @@ def _qp2_one(
             det = gx[i] * gy[jj] - gy[i] * gx[jj]
             if abs(det) <= _DET_TOL * np.sqrt(nk[i] * nk[jj]):
                 continue
+            cx = (hk[i] * gy[jj] - hk[jj] * gy[i]) / det
+            cy = (gx[i] * hk[jj] - gx[jj] * hk[i]) / det
             best, bx, by = _consider(
-                (hk[i] * gy[jj] - hk[jj] * gy[i]) / det,
-                (gx[i] * hk[jj] - gx[jj] * hk[i]) / det,
-                r,
-                r2_inside,
-                disk_lim,
-                H00,
-                H01,
-                H10,
-                H11,
-                g0,
-                g1,
-                gx,
-                gy,
-                hk,
-                n,
-                feas_tol,
-                best,
-                bx,
-                by,
+                cx, cy, r, r2_inside, disk_lim, H00, H01, H10, H11, g0, g1, gx, gy, hk, n, feas_tol, best, bx, by
             )
     # 4. the circle's stationary points and its four fixed points
-    if best < _circle_lower_bound(H00, H01, H10, H11, g0, g1, r, x0x, x0y):
+    if best < _circle_lower_bound(H00, H01, H10, H11, g0, g1, r):
         return best, bx, by
     _circle_stationary_one(H00, H01, H11, g0, g1, r, unit, coef, roots, radius)
     for q in range(8):

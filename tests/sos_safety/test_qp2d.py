@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sos_safety.qp2d import pinv2, solve_qp2, solve_qp2_batch
+from sos_safety.qp2d import solve_qp2, solve_qp2_batch
 
 
 def reference(H, g, G, h, r):
@@ -184,22 +184,22 @@ def test_kernel_equals_numpy_on_degenerate_problems(seed, h_kind, row_kind, m, o
     st.sampled_from([0.0, 1e-3, 1.0, 20.0]),
     st.booleans(),
 )
-def test_circle_bound_is_below_f_on_the_circle(seed, kind, g_scale, caller_x0):
+def test_circle_bound_is_below_f_on_the_circle(seed, kind, g_scale, skew):
     """The kernel skips the circle's candidates where this bound exceeds the best value found:
     it must lie below ``f`` at every point of the circle (dense sampling, brute force), for
-    every kind of H, with the minimizer the kernel computes or the caller's ``pinv`` one."""
+    every kind of H, symmetric or not (``f`` reads the symmetric part)."""
     from sos_safety.qp2d import _circle_lower_bound
 
     rng = np.random.default_rng(seed)
     H = _hessians(rng, kind, 1)[0]
+    if skew:
+        H = H + np.array([[0.0, 1.0], [-1.0, 0.0]]) * rng.normal() * 0.1
     g = rng.normal(size=2) * g_scale
     r = rng.random() + 0.05
-    x0 = -(np.linalg.pinv(H) @ g) if caller_x0 else -(pinv2(H) @ g)
     phi = np.linspace(0.0, 2.0 * np.pi, 20001)
     V = r * np.stack([np.cos(phi), np.sin(phi)], axis=1)
     f = np.einsum("ki,ij,kj->k", V, H, V) + 2.0 * V @ g
-    bound = _circle_lower_bound(H[0, 0], H[0, 1], H[1, 0], H[1, 1], g[0], g[1], r, x0[0], x0[1])
-    assert bound <= f.min()
+    assert _circle_lower_bound(H[0, 0], H[0, 1], H[1, 0], H[1, 1], g[0], g[1], r) <= f.min()
 
 
 def test_kernel_on_empty_and_zero_rows():
