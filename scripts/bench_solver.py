@@ -114,9 +114,10 @@ def run(n: int, seed: int, block: int = 5) -> tuple[list[dict], str]:
         d, m, nv = (stats(1e3 * np.array(t)) for t in (t_def, t_mom, t_naive))
         gap = np.array(gap_naive)
         # Where in its block each default solve ran: the first one follows an SDP solve.
-        position = np.arange(len(t_def)) % block
-        first = float(np.median(np.array(t_def)[position == 0])) * 1e3
-        rest = float(np.median(np.array(t_def)[position > 0])) * 1e3 if block > 1 else float("nan")
+        us = 1e6 * np.array(t_def)
+        position = np.arange(len(us)) % block
+        first = float(np.median(us[position == 0]))
+        rest = float(np.median(us[position > 0])) if block > 1 else float("nan")
         # The control loop's view: the same scenarios solved back to back, nothing in between.
         t_loop = []
         for k in range(LOOP_PASSES + 1):  # the first pass, after the SDP blocks, warms the caches
@@ -125,9 +126,9 @@ def run(n: int, seed: int, block: int = 5) -> tuple[list[dict], str]:
                 default.solve(case.reference, case.region)
                 if k:
                     t_loop.append(time.perf_counter() - t0)
-        loop = stats(1e3 * np.array(t_loop))
+        loop = stats(1e6 * np.array(t_loop))  # us
         # each scenario's fastest pass: the solver's own tail, without the machine's jitter
-        fastest = 1e3 * np.array(t_loop).reshape(LOOP_PASSES, len(cases)).min(axis=0)
+        fastest = np.array(t_loop).reshape(LOOP_PASSES, len(cases)).min(axis=0)
         loop["own_tail"] = float(np.percentile(fastest, 99) / np.median(fastest))
         # A trivial call (a 2x2 product) timed first after an SDP solve and warm: the cost of
         # evicted caches that the first solve of each block pays, whatever code it runs.
@@ -142,9 +143,9 @@ def run(n: int, seed: int, block: int = 5) -> tuple[list[dict], str]:
                 "moment_agree": float(np.mean(agree_mom)),
                 "naive_tight": float(np.mean(tight)),
                 "naive_gap_max": float(gap.max()),
-                "first_in_block": first,
-                "rest_of_block": rest,
-                "loop": loop,
+                "first_in_block_us": first,
+                "rest_of_block_us": rest,
+                "loop_us": loop,
                 "probe_cold_us": 1e6 * probe_cold,
                 "probe_warm_us": 1e6 * probe_warm,
             }
@@ -285,12 +286,12 @@ def markdown(rows: list[dict], machine_line: str, n: int, block: int = 5) -> str
         goal = SPEEDUP_GOAL.get(r["shape"], SPEEDUP_GOAL_DEFAULT)
         tail = d["p99"] / d["median"]
         met = "met" if r["speedup"] >= goal and tail <= TAIL_GOAL else "NOT met"
-        loop = r["loop"]
+        loop = r["loop_us"]
         loop_tail = loop["p99"] / loop["median"]
         tail_rows.append(
-            f"| {r['shape']} | {tail:.2f} | {r['first_in_block'] * 1e3:.1f} | {r['rest_of_block'] * 1e3:.1f} "
-            f"| {r['probe_cold_us']:.1f} / {r['probe_warm_us']:.2f} | {loop['median'] * 1e3:.1f} "
-            f"| {loop['p99'] * 1e3:.1f} | {loop['max'] * 1e3:.1f} | {loop_tail:.2f} "
+            f"| {r['shape']} | {tail:.2f} | {r['first_in_block_us']:.1f} | {r['rest_of_block_us']:.1f} "
+            f"| {r['probe_cold_us']:.1f} / {r['probe_warm_us']:.2f} | {loop['median']:.1f} "
+            f"| {loop['p99']:.1f} | {loop['max']:.1f} | {loop_tail:.2f} "
             f"| {'met' if loop_tail <= TAIL_GOAL else 'NOT met'} | {loop['own_tail']:.2f} |"
         )
         out.append(

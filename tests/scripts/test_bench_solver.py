@@ -9,6 +9,7 @@ def test_bench_solver_writes_a_table(tmp_path):
     for name in ("triangle", "diamond", "hexagon", "ellipse", "rectangle"):
         assert f"| {name} |" in text
     assert "speed-up" in text
+    assert "## The tail" in text and text.count("| met |") + text.count("| NOT met |") == 5  # one tail row a shape
 
 
 def test_bench_solver_3d_writes_a_table(tmp_path):
