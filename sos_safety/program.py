@@ -175,11 +175,19 @@ class CompiledProgram:
 
     @staticmethod
     def settings(**overrides) -> clarabel.DefaultSettings:
+        """Clarabel's settings for a program whose data is updated in place between solves.
+
+        Equilibration is off: Clarabel computes its Ruiz scaling once, on the data the solver is
+        built with, and scales every later update by it, so with it on the same data solved after
+        different histories gives different iterates (answers equal only to the solver's
+        tolerance) and a closed loop would not repeat. Off, each solve depends on its own data alone.
+        """
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.presolve_enable = False
         st.chordal_decomposition_enable = False
         st.input_sparse_dropzeros = False
+        st.equilibrate_enable = False
         for k, v in overrides.items():
             setattr(st, k, v)
         return st

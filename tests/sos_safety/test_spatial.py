@@ -303,3 +303,26 @@ def test_mixed_dimensions_at_solve_time():
     planar = SafeTwistController(Polygon.rectangle())
     with pytest.raises(InputError, match="region is 3D"):
         planar.solve(Pose2D(0, 0, 0), region3)
+
+
+@pytest.mark.parametrize(
+    "robot, config, cases",
+    [
+        (Box((0.5, 0.5, 0.15)), CONFIG_3D, lambda r: scenarios_3d(r, 12, 5)),
+        (Ellipsoid((0.3, 0.2, 0.1)), CONFIG_3D, lambda r: scenarios_3d(r, 12, 6)),
+        (named_shapes()["hexagon"], ControllerConfig(method="moment"), lambda r: scenarios(r, 12, 7)),
+    ],
+    ids=["box", "ellipsoid", "planar-moment"],
+)
+def test_a_solve_does_not_depend_on_what_was_solved_before(robot, config, cases):
+    """The compiled relaxations are built once and updated in place: the same scenario solved by a
+    fresh controller and by one that solved others first must return the same command, bit for
+    bit (else closed loops do not repeat across processes and runs)."""
+    cases = cases(robot)
+    used = SafeTwistController(robot, config)
+    history = [used.solve(case.reference, case.region) for case in cases]
+    for case, before in list(zip(cases, history, strict=True))[1::2]:
+        fresh = SafeTwistController(robot, config).solve(case.reference, case.region)
+        assert fresh.status == before.status
+        np.testing.assert_array_equal(fresh.twist, before.twist)
+        assert fresh.cost == before.cost
