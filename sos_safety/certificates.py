@@ -107,7 +107,8 @@ class SOSUpperBound:
         for k in range(n_polys):
             self.qm.add_gram_cones(bld, gram + k * self.qm.n_vars)
         self._row0 = row0
-        self._program: CompiledProgram = bld.compile(0)
+        # Equilibrated, built anew each solve: the data scale with the shape's size.
+        self._program: CompiledProgram = bld.compile(0, equilibrate=True)
         self._q = np.zeros(bld.n_vars)
         self._q[gamma : gamma + n_polys] = 1.0
 

@@ -259,7 +259,10 @@ class MomentProgram(TrackingCost):
                 nz = np.flatnonzero(vec)
                 r_n = bld.rows("nonneg", 1)
                 bld.entries(np.full(nz.size, r_n), ny + nz, -vec[nz])
-        self.program: CompiledProgram = bld.compile(3 * n_faces)
+        # A general polynomial shape's Gram blocks carry its coefficients, whose scale follows the
+        # shape's size: such programs are equilibrated (CompiledProgram); closed-form shapes not.
+        general = robot.support(np.zeros((1, 2))) is None
+        self.program: CompiledProgram = bld.compile(3 * n_faces, equilibrate=general)
         self._ell_riesz = np.stack([mb.riesz(ell) for ell in self.ells])
         self.localized = localize
         self.n_y = mb.size

@@ -110,7 +110,8 @@ class ConicBuilder:
             row = self.rows("psd", n)
         self.entries(np.arange(row, row + n), np.arange(var_start, var_start + n), -1.0)
 
-    def compile(self, n_params: int) -> CompiledProgram:
+    def compile(self, n_params: int, equilibrate: bool = False) -> CompiledProgram:
+        """The program with its parameter map; ``equilibrate``: see :class:`CompiledProgram`."""
         rows = np.concatenate(self._rows) if self._rows else np.zeros(0, np.int64)
         cols = np.concatenate(self._cols) if self._cols else np.zeros(0, np.int64)
         vals = np.concatenate(self._vals) if self._vals else np.zeros(0)
@@ -134,6 +135,7 @@ class ConicBuilder:
             S=S,
             b=self.b.copy(),
             cones=list(self.cones),
+            equilibrate=equilibrate,
         )
 
 
@@ -153,16 +155,28 @@ class ConicResult:
 
 
 class CompiledProgram:
-    """A conic program with fixed sparsity; only numbers change between solves."""
+    """A conic program with fixed sparsity; only numbers change between solves.
 
-    def __init__(self, *, n_vars, n_rows, indices, indptr, base, S, b, cones):
+    Every solve depends on its own data alone, never on what was solved before (else closed
+    loops would not repeat across processes and runs). Clarabel computes its equilibration (a
+    Ruiz scaling) once, on the data a solver is built with, and scales every later update by it.
+    So with ``equilibrate=False`` one solver is built and then updated in place (fast: the
+    relaxations of closed-form shapes, solved every control step, whose data is well scaled);
+    with ``equilibrate=True`` a solver is built on each solve's own data (for badly scaled data:
+    a general polynomial shape's Gram blocks carry its coefficients, about 1e7 for a superellipse
+    3 cm across, whose programs stall unequilibrated).
+    """
+
+    def __init__(self, *, n_vars, n_rows, indices, indptr, base, S, b, cones, equilibrate: bool = False):
         self.n_vars, self.n_rows = n_vars, n_rows
         self.indices, self.indptr = indices, indptr
         self.base, self.S, self.b0 = base, S, b
         self.cones = cones
+        self.equilibrate = equilibrate
         self.P = sp.csc_matrix((n_vars, n_vars))
         self._solver: clarabel.DefaultSolver | None = None
-        #: Clarabel settings applied on top of :meth:`settings` (set before the first solve).
+        #: Clarabel settings applied on top of :meth:`settings` (set before the first solve;
+        #: ``equilibrate_enable`` is :attr:`equilibrate`'s).
         self.settings_overrides: dict = {}
 
     def a_data(self, params: np.ndarray | None) -> np.ndarray:
@@ -175,28 +189,21 @@ class CompiledProgram:
 
     @staticmethod
     def settings(**overrides) -> clarabel.DefaultSettings:
-        """Clarabel's settings for a program whose data is updated in place between solves.
-
-        Equilibration is off: Clarabel computes its Ruiz scaling once, on the data the solver is
-        built with, and scales every later update by it, so with it on the same data solved after
-        different histories gives different iterates (answers equal only to the solver's
-        tolerance) and a closed loop would not repeat. Off, each solve depends on its own data alone.
-        """
         st = clarabel.DefaultSettings()
         st.verbose = False
         st.presolve_enable = False
         st.chordal_decomposition_enable = False
         st.input_sparse_dropzeros = False
-        st.equilibrate_enable = False
         for k, v in overrides.items():
             setattr(st, k, v)
         return st
 
     def solve(self, q: np.ndarray, b: np.ndarray, params: np.ndarray | None = None) -> ConicResult:
         data = self.a_data(params)
-        if self._solver is None:
+        if self._solver is None or self.equilibrate:
             A = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n_rows, self.n_vars))
-            self._solver = clarabel.DefaultSolver(self.P, q, A, b, self.cones, self.settings(**self.settings_overrides))
+            settings = self.settings(**{**self.settings_overrides, "equilibrate_enable": self.equilibrate})
+            self._solver = clarabel.DefaultSolver(self.P, q, A, b, self.cones, settings)
         else:
             self._solver.update(q=q, b=b, A=data)
         sol = self._solver.solve()

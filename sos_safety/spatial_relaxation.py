@@ -228,7 +228,9 @@ class SpatialMomentProgram(TrackingCost):
             for k, (ent, scale) in enumerate(zip(entries, scales, strict=True)):
                 for par, vec in ent:
                     self._emit(bld, r0 + k, vec, par, -scale)
-        self.program: CompiledProgram = bld.compile(n_par)
+        # General shapes' Gram blocks carry coefficients that scale with the shape (see
+        # CompiledProgram): equilibrated, the closed-form shapes' programs not.
+        self.program: CompiledProgram = bld.compile(n_par, equilibrate=qm is not None)
         self._prepare_dual_bound(qm is None, theta * v_limit)
 
         def dense(d: dict[int, float]) -> np.ndarray:

@@ -16,8 +16,11 @@ def test_quadratic_module_bound_is_the_support_function(robot):
     assert np.allclose(bounds - SOS_BOUND_PAD, robot.support(D), atol=1e-6)
 
 
-def test_superellipse_support_matches_hoelder_closed_form():
-    a, b = 0.32, 0.16
+@pytest.mark.parametrize("scale", [0.1, 1.0])
+def test_superellipse_support_matches_hoelder_closed_form(scale):
+    """Also for a shape a few centimetres across, whose certificates' data are badly scaled (its
+    SOS programs fail without Clarabel's equilibration)."""
+    a, b = 0.32 * scale, 0.16 * scale
     shape = SemialgebraicSet.superellipse(a, b, 4)
     evaluator = SupportEvaluator(shape)
     assert not evaluator.exact
@@ -27,7 +30,8 @@ def test_superellipse_support_matches_hoelder_closed_form():
     exact = (np.abs(a * D[:, 0]) ** (4 / 3) + np.abs(b * D[:, 1]) ** (4 / 3)) ** 0.75
     h = evaluator(D)
     assert np.all(h >= exact)  # a certificate never under-estimates
-    assert np.all(h - exact <= 1e-4 * np.linalg.norm(D, axis=1))
+    # Tight to 1e-4 at the nominal size; the small shape's programs end less tight (about 3e-4).
+    assert np.all(h - exact <= (1e-4 if scale == 1.0 else 1e-3) * np.linalg.norm(D, axis=1))
     # the radius bound is an upper bound of max |x| and close to it
     true_r = np.linalg.norm(shape.boundary(4096), axis=1).max()
     assert true_r <= shape.radius <= true_r + 1e-3

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sos_safety import ControllerConfig, Polygon, Polytope, Pose2D, SafeTwistController
+from sos_safety import ControllerConfig, Polygon, Polytope, Pose2D, SafeTwistController, SemialgebraicSet
 from sos_safety.branches import FEASIBILITY_SHRINK
 from sos_safety.certificates import SOS_BOUND_PAD, SOSUpperBound
 from sos_safety.controller import OPTIMALITY_TOL_ABS, OPTIMALITY_TOL_REL, optimality_tolerance
@@ -71,6 +71,20 @@ def test_optimal_means_the_bound_is_met(localize):
     else:
         # the paper's relaxation as written is loose where the optimum mixes branches
         assert 0 < optimal < n
+
+
+def test_a_small_polynomial_shape_through_the_relaxation():
+    """A superellipse 3.2 cm x 1.6 cm: its certificates' Gram blocks carry coefficients of order
+    1e7, so its programs need Clarabel's equilibration (unequilibrated, 13 of these 15 solves
+    stopped); equilibrated, each meets its relaxation's bound and the body stays inside. (Its
+    certificates are not the branch path's support table, so the two optima may differ.)"""
+    robot = SemialgebraicSet.superellipse(0.032, 0.016, 4)
+    moment = SafeTwistController(robot, ControllerConfig(method="moment"))
+    for case in scenarios(robot, 15, 3):
+        sol = moment.solve(case.reference, case.region)
+        assert sol.status == "optimal" and sol.certified
+        assert sol.cost - sol.extras["relaxation_bound"] <= optimality_tolerance(sol.extras["relaxation_bound"])
+        assert contained(robot, case.region, rot(sol.pose.yaw), sol.pose.translation)
 
 
 def test_sweep_certificate_through_the_relaxation():

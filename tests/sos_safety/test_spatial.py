@@ -19,6 +19,7 @@ from sos_safety import (
     Pose2D,
     Pose3D,
     SafeTwistController,
+    SemialgebraicSet,
     SemialgebraicSet3D,
     certify,
     se3_exp,
@@ -306,18 +307,21 @@ def test_mixed_dimensions_at_solve_time():
 
 
 @pytest.mark.parametrize(
-    "robot, config, cases",
+    "make_robot, config, cases",
     [
-        (Box((0.5, 0.5, 0.15)), CONFIG_3D, lambda r: scenarios_3d(r, 12, 5)),
-        (Ellipsoid((0.3, 0.2, 0.1)), CONFIG_3D, lambda r: scenarios_3d(r, 12, 6)),
-        (named_shapes()["hexagon"], ControllerConfig(method="moment"), lambda r: scenarios(r, 12, 7)),
+        (lambda: Box((0.5, 0.5, 0.15)), CONFIG_3D, lambda r: scenarios_3d(r, 12, 5)),
+        (lambda: Ellipsoid((0.3, 0.2, 0.1)), CONFIG_3D, lambda r: scenarios_3d(r, 12, 6)),
+        (lambda: named_shapes()["hexagon"], ControllerConfig(method="moment"), lambda r: scenarios(r, 12, 7)),
+        (SemialgebraicSet.superellipse, ControllerConfig(method="moment"), lambda r: scenarios(r, 8, 8)),
     ],
-    ids=["box", "ellipsoid", "planar-moment"],
+    ids=["box", "ellipsoid", "planar-moment", "superellipse-moment"],
 )
-def test_a_solve_does_not_depend_on_what_was_solved_before(robot, config, cases):
-    """The compiled relaxations are built once and updated in place: the same scenario solved by a
-    fresh controller and by one that solved others first must return the same command, bit for
-    bit (else closed loops do not repeat across processes and runs)."""
+def test_a_solve_does_not_depend_on_what_was_solved_before(make_robot, config, cases):
+    """The compiled relaxations are built once and then updated in place (or, for a general
+    polynomial shape, built anew on each solve's data): the same scenario solved by a fresh
+    controller and by one that solved others first must return the same command, bit for bit
+    (else closed loops do not repeat across processes and runs)."""
+    robot = make_robot()
     cases = cases(robot)
     used = SafeTwistController(robot, config)
     history = [used.solve(case.reference, case.region) for case in cases]
