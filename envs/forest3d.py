@@ -233,7 +233,6 @@ class Forest3DEnv(gym.Env):
             else None
         )
         self._scene = BulletScene3D()
-        self._half_extents = 0.5 * (self.robot.support(np.eye(3)) + self.robot.support(-np.eye(3)))
         n = self.lidar.n_beams
         big = 1e3
         low = np.concatenate([np.zeros(n), np.full(3, -big), -np.ones(6), np.full(3, -big), -self._twist_high()])

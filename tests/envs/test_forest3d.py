@@ -18,7 +18,7 @@ from agents import SOSTrackerAgent
 from envs.forest3d import Forest3DEnv, World3D
 from envs.planner3d import plan_route3d
 from envs.world_map3d import WorldMap3D
-from sos_safety import ConfigError, InputError, Polytope, Pose3D, SafetyFilter, certify
+from sos_safety import ConfigError, InputError, Polynomial, Polytope, Pose3D, SafetyFilter, SemialgebraicSet3D, certify
 
 SHORT = {"length": 12.0, "world_options": {"gate_x": 6.0}}
 
@@ -156,6 +156,30 @@ def test_random_policy_behind_the_filter_never_touches():
     high = env.action_space.high.astype(float)
     for _ in range(150):
         _, _, terminated, truncated, info = env.step(rng.uniform(-high, high))
+        assert info["certified"] and not info["collision"]
+        if terminated or truncated:
+            env.reset()
+    env.close()
+
+
+def test_a_general_polynomial_body_behind_the_filter():
+    """A body given only by a polynomial (no closed-form support function): the env plans with
+    its circumscribed ball (so the 0.4 m gate is refused with the narrowest passage named) and,
+    with a gate it fits, the filter keeps it off the trunks."""
+    a = (0.25, 0.2, 0.1)
+    f = Polynomial({(0, 0, 0): 1.0, (4, 0, 0): -(a[0] ** -4), (0, 4, 0): -(a[1] ** -4), (0, 0, 4): -(a[2] ** -4)})
+    body = SemialgebraicSet3D([f])
+    with pytest.raises(ConfigError, match="no route for the body"):
+        gym.make("SOSNav/Forest3D-v0", robot=body, **SHORT).reset(seed=3)
+    wide = {**SHORT, "world_options": {**SHORT["world_options"], "gate_width": 0.9}}
+    env = SafetyFilter(gym.make("SOSNav/Forest3D-v0", robot=body, **wide))
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    high = env.action_space.high.astype(float)
+    for _ in range(40):
+        action = rng.uniform(-high, high)
+        action[3] = abs(action[3])  # forwards, into the forest
+        _, _, terminated, truncated, info = env.step(action)
         assert info["certified"] and not info["collision"]
         if terminated or truncated:
             env.reset()
