@@ -98,7 +98,7 @@ def test_contact_between_control_steps_is_counted_once():
     env = Forest3DEnv(control_rate=1.0, omega_max=0.5, lidar_azimuth_beams=90, lidar_elevation_beams=4)
     _open_world(env, [[1.5, 2.0, 1.5, 0.05]])
     env.reset(seed=0)
-    half = env._half_extents
+    half = 0.5 * np.asarray(env.robot.size)  # the default body is a Box
     start_gap = env.world.map.box_clearance([[1.0, 2.0, 1.5]], half)[0]
     end_gap = env.world.map.box_clearance([[2.0, 2.0, 1.5]], half)[0]
     assert start_gap > 0 and end_gap > 0  # the sphere sits between the two control poses
@@ -118,7 +118,7 @@ def test_clearance_matches_exact_geometry_for_a_level_box():
         p = rng.uniform([1, 0.5, 0.4], [7, 3.5, 2.6])
         pose = Pose3D(p)
         env._scene.set_robot_pose(pose)
-        truth = env.world.map.box_clearance([p], env._half_extents)[0]
+        truth = env.world.map.box_clearance([p], 0.5 * np.asarray(env.robot.size))[0]
         got = env._scene.clearance(pose)
         if truth > 0:
             assert got == pytest.approx(truth, abs=2e-3)
