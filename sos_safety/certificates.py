@@ -135,6 +135,12 @@ def sos_upper_bounds(shape: Shape, polys: Sequence[Polynomial]) -> np.ndarray:
     return SOSUpperBound(shape, len(polys)).solve(coefs)
 
 
+def has_closed_form_support(shape: Shape) -> bool:
+    """Whether ``shape.support`` is a closed form (polygons, ellipses, boxes, ellipsoids, ...);
+    a general polynomial set has none, and its bounds come from SOS programs."""
+    return shape.support(np.zeros((1, shape.dim))) is not None
+
+
 class SupportEvaluator:
     """The bound ``h(d)`` on ``max_{x in A} d^T x`` used by the certificates.
 
@@ -153,7 +159,7 @@ class SupportEvaluator:
 
     def __init__(self, shape: Shape, n_table: int = 1440):
         self.shape = shape
-        self._exact = shape.support(np.zeros((1, shape.dim))) is not None
+        self._exact = has_closed_form_support(shape)
         if self._exact:
             return
         if shape.dim == 3:

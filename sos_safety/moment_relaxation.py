@@ -40,7 +40,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .certificates import QuadraticModule, SOSUpperBound
+from .certificates import QuadraticModule, SOSUpperBound, has_closed_form_support
 from .certify import sampling_resolution, sweep_margin
 from .geometry import Polytope, Pose2D, Shape
 from .kinematics import SCREW_W_VALUES, screw_polynomials
@@ -261,8 +261,7 @@ class MomentProgram(TrackingCost):
                 bld.entries(np.full(nz.size, r_n), ny + nz, -vec[nz])
         # A general polynomial shape's Gram blocks carry its coefficients, whose scale follows the
         # shape's size: such programs are equilibrated (CompiledProgram); closed-form shapes not.
-        general = robot.support(np.zeros((1, 2))) is None
-        self.program: CompiledProgram = bld.compile(3 * n_faces, equilibrate=general)
+        self.program: CompiledProgram = bld.compile(3 * n_faces, equilibrate=not has_closed_form_support(robot))
         self._ell_riesz = np.stack([mb.riesz(ell) for ell in self.ells])
         self.localized = localize
         self.n_y = mb.size
